@@ -1,0 +1,430 @@
+"""Atomic netCDF result files with the configuration and provenance as metadata.
+
+Every result of octoarm is an :class:`xarray.Dataset` written as one netCDF4
+file (``engine="h5netcdf"``).  Writing is atomic (DESIGN.md, "Results on
+disk"; STYLE.md, "Packaging and tooling"): the file is written to a
+temporary file in the destination directory, flushed to disk with
+``fsync`` and moved into place with :func:`os.replace`, so a reader sees
+either the previous file or the complete new one, never a partial file.
+
+Before writing, every floating-point variable is checked to be finite:
+results must never contain NaN or inf (STYLE.md, test rule 11).
+
+Metadata written as global attributes:
+
+* ``config_toml``: the run configuration as a TOML document (read back with
+  :func:`read_config`);
+* ``config_json``: the same configuration as JSON, for tools without TOML;
+* the keys of :func:`provenance`: ``octoarm_version``,
+  ``octoarm_git_revision``, ``octoarm_created_utc``, ``version_python``,
+  ``version_jax``, ``version_numpy``, ``version_scipy``, ``version_xarray``,
+  ``version_h5netcdf``.
+
+Users open results with ``xarray.open_dataset(path)`` or :func:`read_dataset`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import importlib.metadata
+import json
+import os
+import platform
+import re
+import subprocess
+import tempfile
+import tomllib
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+import xarray as xr
+
+import octoarm
+
+#: Seconds to wait for ``git rev-parse HEAD`` before giving up on the revision.
+GIT_TIMEOUT_S = 5.0
+
+#: Permission bits of files written by :func:`atomic_path` (rw-r--r--); the
+#: temporary file is created 0600 by :func:`tempfile.mkstemp`.
+RESULT_FILE_MODE = 0o644
+
+#: Text stored in place of ``None`` in netCDF attributes and TOML (neither has a null).
+NONE_TEXT = "none"
+
+#: Value of a provenance entry that could not be determined.
+UNKNOWN = "unknown"
+
+_GIT_SHA = re.compile(r"^[0-9a-f]{40}([0-9a-f]{24})?$")
+
+
+# --------------------------------------------------------------------------- provenance
+
+
+def _git_revision() -> str:
+    """Git commit of the tree holding the octoarm sources, or ``"unknown"``; never raises."""
+    package_dir = Path(octoarm.__file__).resolve().parent
+    try:
+        done = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=package_dir,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            timeout=GIT_TIMEOUT_S,
+            check=False,
+            text=True,
+        )
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return UNKNOWN
+    revision = (done.stdout or "").strip()
+    if done.returncode != 0 or not _GIT_SHA.match(revision):
+        return UNKNOWN
+    return revision
+
+
+def _distribution_version(name: str) -> str:
+    """Installed version of distribution ``name``, or ``"unknown"``; never raises."""
+    try:
+        return importlib.metadata.version(name)
+    except Exception:  # noqa: BLE001 - provenance must never fail a run
+        return UNKNOWN
+
+
+def provenance() -> dict[str, str]:
+    """Where a result came from: package and library versions, git revision, time.
+
+    Returns:
+        ``dict[str, str]`` with keys ``octoarm_version`` (``octoarm.__version__``),
+        ``octoarm_git_revision`` (``git rev-parse HEAD`` run in the package
+        directory, or ``"unknown"`` when git, the repository or the commit is
+        missing or git takes longer than :data:`GIT_TIMEOUT_S` seconds),
+        ``octoarm_created_utc`` (ISO 8601 UTC timestamp, seconds resolution,
+        e.g. ``"2025-01-31T12:00:00+00:00"``), and ``version_python``,
+        ``version_jax``, ``version_numpy``, ``version_scipy``,
+        ``version_xarray``, ``version_h5netcdf``.  Never raises; an entry
+        that cannot be determined is ``"unknown"``.
+    """
+    return {
+        "octoarm_version": str(getattr(octoarm, "__version__", UNKNOWN)),
+        "octoarm_git_revision": _git_revision(),
+        "octoarm_created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "version_python": platform.python_version(),
+        "version_jax": _distribution_version("jax"),
+        "version_numpy": _distribution_version("numpy"),
+        "version_scipy": _distribution_version("scipy"),
+        "version_xarray": _distribution_version("xarray"),
+        "version_h5netcdf": _distribution_version("h5netcdf"),
+    }
+
+
+# --------------------------------------------------------------------------- atomic files
+
+
+def _fsync_path(path: Path) -> None:
+    """Flush a file's (or a directory's) contents to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Context manager giving a temporary path that replaces ``path`` on success.
+
+    The caller writes the whole file to the yielded temporary path (created
+    empty in the same directory as ``path``, with the same suffix so that
+    writers choosing a format by extension, such as Pillow, still work).
+    When the ``with`` block ends normally the temporary file is fsynced,
+    given mode :data:`RESULT_FILE_MODE` and moved onto ``path`` with
+    :func:`os.replace` (atomic on POSIX and Windows); the directory is then
+    fsynced where the platform allows.  When the block raises (any
+    exception, ``KeyboardInterrupt`` included) the temporary file is
+    removed, ``path`` is left as it was (absent, or the previous file) and
+    the exception propagates.  Parent directories are created.
+
+    Args:
+        path: final file path.
+
+    Yields:
+        The temporary :class:`~pathlib.Path` to write to.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+    )
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        _fsync_path(tmp)
+        os.chmod(tmp, RESULT_FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    # Persist the rename itself; directories cannot be opened on every platform.
+    with contextlib.suppress(OSError):
+        _fsync_path(path.parent)
+
+
+# --------------------------------------------------------------------------- attributes
+
+
+def _plain(value: Any, *, none: Any) -> Any:
+    """Config value as plain Python (dict, list, str, int, float, bool, ``none``).
+
+    NumPy scalars and arrays become Python numbers and lists, tuples become
+    lists, paths become strings, and ``None`` becomes ``none``.
+    """
+    if value is None:
+        return none
+    if isinstance(value, Mapping):
+        return {str(key): _plain(item, none=none) for key, item in value.items()}
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist(), none=none)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, list | tuple):
+        return [_plain(item, none=none) for item in value]
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value
+
+
+def _json_default(value: Any) -> str:
+    """JSON fallback for values JSON lacks (dates and times, as in TOML): their text."""
+    return str(value)
+
+
+def netcdf_attr(value: Any) -> str | int | float | np.ndarray:
+    """One attribute value made netCDF-legal.
+
+    Args:
+        value: any attribute value.
+
+    Returns:
+        ``str``, ``int``, ``float`` or a 1-D numeric :class:`numpy.ndarray`:
+        booleans become ``0``/``1`` (also inside sequences), ``None`` becomes
+        ``"none"``, paths become strings, NumPy scalars Python numbers,
+        non-empty 1-D numeric sequences a 1-D array; mappings, nested or
+        non-numeric or empty sequences become a JSON string; anything else
+        its ``str``.
+    """
+    if value is None:
+        return NONE_TEXT
+    if isinstance(value, bool | np.bool_):
+        return int(value)
+    if isinstance(value, np.generic):
+        return value.item() if not isinstance(value, np.str_ | np.bytes_) else str(value)
+    if isinstance(value, str | int | float):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, Mapping):
+        return json.dumps(_plain(value, none=None), default=_json_default)
+    if isinstance(value, list | tuple | np.ndarray):
+        array = np.asarray(value)
+        if array.dtype == np.bool_:
+            array = array.astype(np.int8)
+        if array.ndim == 1 and array.size > 0 and array.dtype.kind in "iuf":
+            return array
+        return json.dumps(_plain(value, none=None), default=_json_default)
+    return str(value)
+
+
+def _netcdf_attrs(attrs: Mapping[Any, Any]) -> dict[str, Any]:
+    return {str(key): netcdf_attr(value) for key, value in attrs.items()}
+
+
+def config_to_toml(config: Mapping[str, Any]) -> str:
+    """A configuration mapping as a TOML document.
+
+    Args:
+        config: nested mapping of str keys to tables, lists, str, int, float,
+            bool or dates; NumPy values and tuples are converted to plain
+            Python, ``None`` to ``"none"`` (TOML has no null).
+
+    Returns:
+        The TOML text; ``tomllib.loads`` of it equals the converted mapping.
+    """
+    return tomli_w.dumps(_plain(config, none=NONE_TEXT))
+
+
+def config_to_json(config: Mapping[str, Any]) -> str:
+    """A configuration mapping as JSON text (``None`` kept as ``null``)."""
+    return json.dumps(_plain(config, none=None), default=_json_default, sort_keys=False)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _nonfinite_count(values: np.ndarray) -> int:
+    return int(values.size - np.count_nonzero(np.isfinite(values)))
+
+
+def check_finite(ds: xr.Dataset, allow_nonfinite: Iterable[str] = ()) -> None:
+    """Raise if any floating (or complex) variable of ``ds`` holds NaN or inf.
+
+    Args:
+        ds: the dataset; data variables and coordinates are checked.
+        allow_nonfinite: names of variables allowed to hold NaN/inf.  Each
+            must be a variable of ``ds``.
+
+    Raises:
+        ValueError: naming the first variable holding non-finite values (with
+            the count and the variable's shape), or a name in
+            ``allow_nonfinite`` that is not a variable of ``ds``.
+    """
+    allowed = set(allow_nonfinite)
+    unknown = sorted(str(name) for name in allowed - set(ds.variables))
+    if unknown:
+        raise ValueError(
+            f"allow_nonfinite names {unknown}, which are not variables of the dataset "
+            f"(variables: {sorted(str(name) for name in ds.variables)})"
+        )
+    for name, variable in ds.variables.items():
+        if name in allowed or variable.dtype.kind not in "fc":
+            continue
+        count = _nonfinite_count(np.asarray(variable.values))
+        if count:
+            raise ValueError(
+                f"variable {name!r} (dims {variable.dims}, shape {variable.shape}) holds "
+                f"{count} non-finite (NaN or inf) value(s); results must be finite "
+                "(list it in allow_nonfinite if this is intended)"
+            )
+
+
+# --------------------------------------------------------------------------- write / read
+
+
+def prepare_dataset(ds: xr.Dataset, config: Mapping[str, Any] | None = None) -> xr.Dataset:
+    """A shallow copy of ``ds`` with netCDF-legal attributes, config and provenance.
+
+    Args:
+        ds: the dataset (not modified).
+        config: the run configuration, or ``None``.  With ``None`` any
+            ``config_toml``/``config_json`` already on ``ds`` (a result read
+            back and written again) are kept, and otherwise set to an empty
+            configuration.
+
+    Returns:
+        The copy, with every variable's and the global attributes converted by
+        :func:`netcdf_attr`, ``config_toml``, ``config_json`` and the
+        :func:`provenance` entries set.
+    """
+    out = ds.copy(deep=False)
+    for variable in out.variables.values():
+        variable.attrs = _netcdf_attrs(variable.attrs)
+    attrs = _netcdf_attrs(out.attrs)
+    if config is not None:
+        attrs["config_toml"] = config_to_toml(config)
+        attrs["config_json"] = config_to_json(config)
+    else:
+        attrs.setdefault("config_toml", "")
+        attrs.setdefault("config_json", "{}")
+    attrs.update(provenance())
+    out.attrs = attrs
+    return out
+
+
+def write_dataset(
+    ds: xr.Dataset,
+    path: str | os.PathLike[str],
+    config: Mapping[str, Any] | None = None,
+    *,
+    allow_nonfinite: Iterable[str] = (),
+) -> Path:
+    """Write ``ds`` atomically as a netCDF4 file with its configuration and provenance.
+
+    The checks run before anything touches the disk; the file is written
+    with ``engine="h5netcdf"`` to a temporary file next to ``path``, fsynced
+    and renamed over ``path`` (see :func:`atomic_path`).  On any error no
+    file is left at ``path`` when there was none, and a previous file there
+    is left untouched.
+
+    Args:
+        ds: the result (not modified).  Variables of any shape; floating
+            variables must be finite.
+        path: destination file (conventionally ``*.nc``); parent directories
+            are created.
+        config: the run configuration (nested mapping), stored as TOML in
+            attribute ``config_toml`` and as JSON in ``config_json``.
+        allow_nonfinite: names of variables allowed to hold NaN/inf.
+
+    Returns:
+        ``Path(path)``.
+
+    Raises:
+        ValueError: a floating variable not in ``allow_nonfinite`` holds NaN or
+            inf (the message names it), or ``allow_nonfinite`` names an
+            unknown variable.
+        TypeError: the configuration holds a value TOML cannot store.
+    """
+    path = Path(path)
+    check_finite(ds, allow_nonfinite)
+    prepared = prepare_dataset(ds, config)
+    with atomic_path(path) as tmp:
+        prepared.to_netcdf(tmp, engine="h5netcdf")
+    return path
+
+
+def read_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
+    """Load a result file fully into memory and close it.
+
+    Args:
+        path: a netCDF file written by :func:`write_dataset` (any netCDF4 file
+            readable with ``engine="h5netcdf"``).
+
+    Returns:
+        The in-memory :class:`xarray.Dataset`; the file is closed, so it may be
+        replaced or deleted while the dataset is in use.
+    """
+    return xr.load_dataset(Path(path), engine="h5netcdf")
+
+
+def read_config(ds: xr.Dataset) -> dict[str, Any]:
+    """The configuration stored in a result's ``config_toml`` attribute.
+
+    Args:
+        ds: a dataset written by :func:`write_dataset` (and read back).
+
+    Returns:
+        The configuration as nested ``dict`` (``{}`` when it was written
+        without one).  ``None`` values were stored as ``"none"``.
+
+    Raises:
+        ValueError: ``ds`` has no ``config_toml`` attribute.
+    """
+    try:
+        text = ds.attrs["config_toml"]
+    except KeyError:
+        raise ValueError(
+            "dataset has no 'config_toml' attribute; was it written by "
+            "octoarm.io.netcdf.write_dataset?"
+        ) from None
+    return tomllib.loads(str(text))
+
+
+__all__ = [
+    "GIT_TIMEOUT_S",
+    "NONE_TEXT",
+    "RESULT_FILE_MODE",
+    "atomic_path",
+    "check_finite",
+    "config_to_json",
+    "config_to_toml",
+    "netcdf_attr",
+    "prepare_dataset",
+    "provenance",
+    "read_config",
+    "read_dataset",
+    "write_dataset",
+]

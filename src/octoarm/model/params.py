@@ -1,0 +1,264 @@
+"""Parameters of the arm (MODEL.md sections 2, 3, 4.4, 5.5, 6, 7, 11, 12).
+
+:class:`ArmParams` is the frozen object holding everything constant during a
+run; :func:`tapered_arm` builds the reaching arm of MODEL.md 2 (20 segments,
+0.24 m, 15 mm to 1 mm, linear taper) and :func:`square_arm` the bending arm
+of MODEL.md 9.2 (square segments w = l = L/N). Values are checked on concrete
+inputs here, before any ``jit``; errors name the field and the value.
+
+Gap-filling choices of MODEL.md marked [REC] are fields with their
+recommended defaults:
+
+* ``taper`` linear (12.10); rest shape straight with equal segment lengths;
+* ``segment_depth`` d_k = V_k / A_k0 (12.9), used for 3D pressures and drag;
+* longitudinal muscle area V_k / (2 l) and tributary transverse area
+  w_i (l_(i-1) + l_i) / 2 (4.4, 12.3);
+* l_r / l_m = ``rest_over_optimal`` = 0.8 for every muscle (12.13);
+* Baumgarte gains ``baumgarte_zeta`` = 1, ``baumgarte_omega`` = 200 rad/s (5.5);
+* drag: ``drag_velocity`` centroid, ``drag_area`` side (6.2, 12.2);
+* base clamped (``clamp_base``, 7, 12.7);
+* no added mass, no rotational inertia (3).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from octoarm.model.layout import DORSAL, VENTRAL
+from octoarm.model.muscle import HillMuscleLaw, MuscleLaw
+
+
+class DragArea(enum.Enum):
+    """Reference area of the water drag on a segment (MODEL.md 6.2, 12.2)."""
+
+    SIDE = "side"  # S = l_k(t) d_k for both components [REC]
+    PROJECTED_SURFACE = "projected+surface"  # [PR-impl]: projected area (perp), surface area (tan)
+
+
+class DragVelocity(enum.Enum):
+    """Velocity entering the drag law (MODEL.md 6.2, 12.2)."""
+
+    CENTROID = "centroid"  # mean of the four corner velocities, F/4 to each corner [REC]
+    NODE = "node"  # [RL]: each node's own velocity along the adjacent longitudinal edge
+
+
+class StaticPressureLoad(enum.Enum):
+    """Which loads the static pressure responds to (STIFFNESS.md 1, MODEL.md 5.4).
+
+    ``WITH_EXTERNAL`` (default, MODEL.md 5.4 lists the probe force in f_static):
+    the static pressure is the multiplier with every velocity term set to
+    zero, so in a static equilibrium it is the actual pressure.
+    ``CONFIGURATION_ONLY``: it responds to muscles and gravity only, so the
+    static force is a function of configuration and activation alone.
+    """
+
+    WITH_EXTERNAL = "with_external"
+    CONFIGURATION_ONLY = "configuration_only"
+
+
+class ArmParams(eqx.Module):
+    """Everything constant during one run of the arm (SI units).
+
+    Shapes: N = ``n_segments``, M = 3N + 1 muscles (layout in
+    :mod:`octoarm.model.layout`).
+    """
+
+    n_segments: int = eqx.field(static=True)
+    rest_positions: Float[Array, "N+1 2 2"]  # m
+    node_mass: Float[Array, "N+1 2"]  # kg
+    rest_area: Float[Array, " N"]  # m^2, shoelace area of the rest quadrilaterals
+    segment_volume: Float[Array, " N"]  # m^3
+    segment_depth: Float[Array, " N"]  # m, d_k = V_k / A_k0
+    muscle_area: Float[Array, " M"]  # m^2
+    muscle_rest_length: Float[Array, " M"]  # m
+    muscle_optimal_length: Float[Array, " M"]  # m
+    muscle_law: MuscleLaw
+    rho_arm: float  # kg/m^3
+    rho_sea: float  # kg/m^3
+    gravity: float  # m/s^2 (0 switches gravity and buoyancy off)
+    c_tan: float  # tangential drag coefficient (0 switches it off)
+    c_per: float  # perpendicular drag coefficient
+    baumgarte_zeta: float
+    baumgarte_omega: float  # rad/s
+    drag_area: DragArea = eqx.field(static=True)
+    drag_velocity: DragVelocity = eqx.field(static=True)
+    static_pressure_load: StaticPressureLoad = eqx.field(static=True)
+    clamp_base: bool = eqx.field(static=True)
+    shape_name: str = eqx.field(static=True)
+
+    @property
+    def n_boundaries(self) -> int:
+        """Number of boundaries (cross-sections), N + 1."""
+        return self.n_segments + 1
+
+    @property
+    def inverse_mass(self) -> Float[Array, "N+1 2"]:
+        """1/m per node (1/kg), zero at the clamped base nodes (MODEL.md 7)."""
+        inv = 1.0 / self.node_mass
+        if self.clamp_base:
+            inv = inv.at[0].set(0.0)
+        return inv
+
+    @property
+    def rest_arc_positions(self) -> Float[Array, " N+1"]:
+        """Rest arc position of each boundary from the base (m)."""
+        c = 0.5 * (self.rest_positions[:, VENTRAL] + self.rest_positions[:, DORSAL])
+        seg = jnp.linalg.norm(jnp.diff(c, axis=0), axis=-1)
+        return jnp.concatenate([jnp.zeros(1), jnp.cumsum(seg)])
+
+
+def _check_positive(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _check_nonnegative(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+def build_arm(
+    widths: np.ndarray,
+    segment_lengths: np.ndarray,
+    volumes: np.ndarray,
+    *,
+    shape_name: str,
+    muscle_law: MuscleLaw | None = None,
+    rest_over_optimal: float = 0.8,
+    rho_arm: float = 1042.0,
+    rho_sea: float = 1022.0,
+    gravity: float = 9.81,
+    c_tan: float = 0.0256,
+    c_per: float = 1.013,
+    baumgarte_zeta: float = 1.0,
+    baumgarte_omega: float = 200.0,
+    drag_area: DragArea = DragArea.SIDE,
+    drag_velocity: DragVelocity = DragVelocity.CENTROID,
+    static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
+    clamp_base: bool = True,
+) -> ArmParams:
+    """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
+
+    Masses: each segment's rho_arm V_k is split equally among its four
+    corners (MODEL.md 3). Muscle areas: longitudinal V_k / (2 l_k), transverse
+    w_i (l_(i-1) + l_i) / 2 (MODEL.md 4.4). Rest lengths: l_k and w_i;
+    optimal lengths l_r / ``rest_over_optimal``.
+    """
+    widths = np.asarray(widths, dtype=np.float64)
+    lengths = np.asarray(segment_lengths, dtype=np.float64)
+    volumes = np.asarray(volumes, dtype=np.float64)
+    n = lengths.size
+    if n < 1:
+        raise ValueError(f"n_segments must be >= 1, got {n}")
+    if widths.shape != (n + 1,) or volumes.shape != (n,):
+        raise ValueError(
+            f"widths must have N+1 = {n + 1} entries and volumes N = {n}, "
+            f"got {widths.shape} and {volumes.shape}"
+        )
+    for name, arr in (("width", widths), ("segment length", lengths), ("volume", volumes)):
+        bad = np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))
+        if bad.size:
+            raise ValueError(f"every {name} must be finite and > 0; entry {bad[0]} is {arr[bad[0]]}")
+    rho_arm = _check_positive("rho_arm", rho_arm)
+    rho_sea = _check_nonnegative("rho_sea", rho_sea)
+    gravity = _check_nonnegative("gravity", gravity)
+    c_tan = _check_nonnegative("c_tan", c_tan)
+    c_per = _check_nonnegative("c_per", c_per)
+    baumgarte_zeta = _check_nonnegative("baumgarte_zeta", baumgarte_zeta)
+    baumgarte_omega = _check_nonnegative("baumgarte_omega", baumgarte_omega)
+    rest_over_optimal = _check_positive("rest_over_optimal", rest_over_optimal)
+
+    x = np.concatenate([[0.0], np.cumsum(lengths)])
+    pos = np.zeros((n + 1, 2, 2))
+    pos[:, VENTRAL, 0] = x
+    pos[:, DORSAL, 0] = x
+    pos[:, VENTRAL, 1] = -widths / 2
+    pos[:, DORSAL, 1] = widths / 2
+    rest_area = lengths * (widths[:-1] + widths[1:]) / 2
+    depth = volumes / rest_area
+
+    seg_mass = rho_arm * volumes
+    node_mass_b = np.zeros(n + 1)
+    node_mass_b[:-1] += seg_mass / 4
+    node_mass_b[1:] += seg_mass / 4
+    node_mass = np.repeat(node_mass_b[:, None], 2, axis=1)
+
+    long_area = volumes / (2 * lengths)
+    tributary = np.zeros(n + 1)
+    tributary[:-1] += lengths / 2
+    tributary[1:] += lengths / 2
+    trans_area = widths * tributary
+    muscle_area = np.concatenate([long_area, long_area, trans_area])
+    rest_length = np.concatenate([lengths, lengths, widths])
+
+    return ArmParams(
+        n_segments=n,
+        rest_positions=jnp.asarray(pos),
+        node_mass=jnp.asarray(node_mass),
+        rest_area=jnp.asarray(rest_area),
+        segment_volume=jnp.asarray(volumes),
+        segment_depth=jnp.asarray(depth),
+        muscle_area=jnp.asarray(muscle_area),
+        muscle_rest_length=jnp.asarray(rest_length),
+        muscle_optimal_length=jnp.asarray(rest_length / rest_over_optimal),
+        muscle_law=muscle_law if muscle_law is not None else HillMuscleLaw(),
+        rho_arm=rho_arm,
+        rho_sea=rho_sea,
+        gravity=gravity,
+        c_tan=c_tan,
+        c_per=c_per,
+        baumgarte_zeta=baumgarte_zeta,
+        baumgarte_omega=baumgarte_omega,
+        drag_area=DragArea(drag_area),
+        drag_velocity=DragVelocity(drag_velocity),
+        static_pressure_load=StaticPressureLoad(static_pressure_load),
+        clamp_base=bool(clamp_base),
+        shape_name=shape_name,
+    )
+
+
+def tapered_arm(
+    n_segments: int = 20,
+    length_m: float = 0.24,
+    width_base_m: float = 0.015,
+    width_tip_m: float = 0.001,
+    **kwargs,
+) -> ArmParams:
+    """The tapered reaching arm of MODEL.md 2 (defaults: 20 segments, 0.24 m, 15 mm to 1 mm).
+
+    Linear taper w(x) = w_0 + (w_N - w_0) x / L [REC], depth equal to width,
+    equal rest segment lengths L/N, frustum volumes
+    V_k = (l/3)(w_k^2 + w_k w_(k+1) + w_(k+1)^2). Keyword arguments go to
+    :func:`build_arm`.
+    """
+    if not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+        raise ValueError(f"n_segments must be an integer >= 1, got {n_segments!r}")
+    length_m = _check_positive("length_m", length_m)
+    width_base_m = _check_positive("width_base_m", width_base_m)
+    width_tip_m = _check_positive("width_tip_m", width_tip_m)
+    n = int(n_segments)
+    x = np.linspace(0.0, length_m, n + 1)
+    w = width_base_m + (width_tip_m - width_base_m) * x / length_m
+    seg = np.full(n, length_m / n)
+    vol = seg / 3 * (w[:-1] ** 2 + w[:-1] * w[1:] + w[1:] ** 2)
+    return build_arm(w, seg, vol, shape_name="tapered", **kwargs)
+
+
+def square_arm(n_segments: int = 20, length_m: float = 0.24, **kwargs) -> ArmParams:
+    """The straight square-segment bending arm of MODEL.md 9.2 (w = l = L/N, V = w^2 l)."""
+    if not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+        raise ValueError(f"n_segments must be an integer >= 1, got {n_segments!r}")
+    length_m = _check_positive("length_m", length_m)
+    n = int(n_segments)
+    l = length_m / n
+    return build_arm(
+        np.full(n + 1, l), np.full(n, l), np.full(n, l**3), shape_name="square", **kwargs
+    )

@@ -1,0 +1,246 @@
+"""Stiff time integration: the Rodas4 Rosenbrock method with an exact Jacobian.
+
+The arm is stiff (MODEL.md 4.7, 8: active-muscle viscous time constants near
+1e-7 s at the tip against a motion of about 1 s), so an explicit method at an
+elastic-resolving step is unstable. octoarm integrates the first-order system
+y' = f(t, y) with Rodas4 (Hairer & Wanner, *Solving ODEs II*, 2nd ed., 1996,
+section IV.7; coefficients of their code RODAS): a 6-stage, order-4,
+L-stable, stiffly accurate Rosenbrock method with an embedded order-3
+solution. Each step needs the exact Jacobian J = df/dy, computed by forward
+mode automatic differentiation (``jax.jacfwd``), one LU factorisation of
+(I/(h gamma) - J) and six solves; there is no Newton iteration to diverge.
+
+Stages (k_i are increments, W = I/(h gamma) - J)::
+
+    W k_i = f(t + c_i h, y + sum_j a_ij k_j) + sum_j (C_ij / h) k_j + h d_i df/dt
+    y_new = y + sum_j a_6j k_j + k_6,  error estimate = k_6
+
+The step size is adapted with the standard controller
+h_new = h min(fac_max, max(fac_min, safety err^(-1/4))) on the RMS of the
+error scaled by atol + rtol max(|y|, |y_new|).
+
+The same step function runs in :func:`integrate_adaptive` (``simulate``) and
+:func:`integrate_fixed` (stiffness probes, where every copy of a batch must
+take identical steps so that perturbed-minus-unperturbed differences are
+smooth in the applied force). Both are pure, ``jit``- and ``vmap``-able.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+from jaxtyping import Array, Float
+
+# Rodas4 coefficients (Hairer & Wanner 1996, RODAS; gamma = 1/4).
+GAMMA = 0.25
+A = {
+    (2, 1): 1.544,
+    (3, 1): 0.9466785280815826,
+    (3, 2): 0.2557011698983284,
+    (4, 1): 3.314825187068521,
+    (4, 2): 2.896124015972201,
+    (4, 3): 0.9986419139977817,
+    (5, 1): 1.221224509226641,
+    (5, 2): 6.019134481288629,
+    (5, 3): 12.53708332932087,
+    (5, 4): -0.6878860361058950,
+}
+C = {
+    (2, 1): -5.6688,
+    (3, 1): -2.430093356833875,
+    (3, 2): -0.2063599157091915,
+    (4, 1): -0.1073529058151375,
+    (4, 2): -9.594562251023355,
+    (4, 3): -20.47028614809616,
+    (5, 1): 7.496443313967647,
+    (5, 2): -10.24680431464352,
+    (5, 3): -33.99990352819905,
+    (5, 4): 11.70890893206160,
+    (6, 1): 8.083246795921522,
+    (6, 2): -7.981132988064893,
+    (6, 3): -31.52159432874371,
+    (6, 4): 16.31930543123136,
+    (6, 5): -6.058818238834054,
+}
+CT = {2: 0.386, 3: 0.21, 4: 0.63, 5: 1.0, 6: 1.0}
+D = {1: 0.25, 2: -0.1043, 3: 0.1035, 4: -0.0362, 5: 0.0, 6: 0.0}
+
+ORDER = 4
+
+# An acceleration function acc(t, q, v) -> (n,) of a second-order system q'' = acc.
+AccelerationFn = Callable[[Array, Array, Array], Array]
+
+
+def rodas4_step(
+    acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array
+) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
+    """One Rodas4 step of size ``h`` (s) for y = (q, v), y' = (v, acc(t, q, v)).
+
+    Returns (y_new, error estimate k_6). The Jacobian is
+    J = [[0, I], [A_q, A_v]] with A_q, A_v = d acc / d(q, v) by forward-mode
+    AD, and the stage systems (I/(h gamma) - J) k = r are reduced exactly to
+    the half-size system (alpha I - A_v - A_q/alpha) k_v = r_v + A_q r_q/alpha,
+    k_q = (r_q + k_v)/alpha with alpha = 1/(h gamma): one n x n LU per step.
+    """
+    n = y.shape[0] // 2
+
+    def field(tt, yy):
+        return jnp.concatenate([yy[n:], acc(tt, yy[:n], yy[n:])])
+
+    jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
+    a_q, a_v = jac[:, :n], jac[:, n:]
+    _, dacc_dt = jax.jvp(lambda tt: acc(tt, y[:n], y[n:]), (t,), (jnp.ones_like(t),))
+    dfdt = jnp.concatenate([jnp.zeros(n, dtype=y.dtype), dacc_dt])
+    alpha = 1.0 / (h * GAMMA)
+    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
+
+    def solve(r):
+        k_v = jsl.lu_solve(lu, r[n:] + a_q @ r[:n] / alpha)
+        return jnp.concatenate([(r[:n] + k_v) / alpha, k_v])
+
+    ks = []
+    u = y
+    for i in range(1, 7):
+        if i <= 5:
+            u = y
+            for j in range(1, i):
+                u = u + A[(i, j)] * ks[j - 1]
+        else:
+            u = u + ks[4]  # stage 6 starts from y5 + k5
+        rhs = field(t + CT.get(i, 0.0) * h, u) + h * D[i] * dfdt
+        for j in range(1, i):
+            rhs = rhs + (C[(i, j)] / h) * ks[j - 1]
+        ks.append(solve(rhs))
+    y_new = u + ks[5]
+    return y_new, ks[5]
+
+
+class StepControl(eqx.Module):
+    """Adaptive step-size settings (MODEL.md 8 [REC]: rtol 1e-6, atol 1e-9 m and 1e-7 m/s).
+
+    ``atol`` is a per-component vector (same shape as the state) or a scalar.
+    """
+
+    rtol: float = 1e-6
+    atol: Array | float = 1e-9
+    h_initial: float = 1e-5  # s
+    h_min: float = 1e-12  # s; a smaller accepted step is a failure
+    h_max: float = 1e-2  # s
+    safety: float = 0.9
+    fac_min: float = 0.2
+    fac_max: float = 5.0
+    max_steps: int = eqx.field(static=True, default=200_000)
+
+
+class IntegrationStats(eqx.Module):
+    """Counters of an adaptive integration and its failure state."""
+
+    n_accepted: Array
+    n_rejected: Array
+    status: Array  # 0 ok, 1 step size underflow, 2 too many steps, 3 non-finite state
+    fail_time: Array  # s, time of the failure (last successful time)
+    worst_component: Array  # state index with the largest scaled error at the last step
+
+
+STATUS_OK = 0
+STATUS_STEP_UNDERFLOW = 1
+STATUS_MAX_STEPS = 2
+STATUS_NONFINITE = 3
+
+
+def _error_norm(err, y, y_new, ctrl: StepControl):
+    scale = ctrl.atol + ctrl.rtol * jnp.maximum(jnp.abs(y), jnp.abs(y_new))
+    ratio = err / scale
+    return jnp.sqrt(jnp.mean(ratio**2)), ratio
+
+
+def integrate_adaptive(
+    acc: AccelerationFn,
+    t0: Array,
+    y0: Float[Array, " n"],
+    t_targets: Float[Array, " K"],
+    h0: Array,
+    ctrl: StepControl,
+) -> tuple[Float[Array, "K n"], Array, IntegrationStats]:
+    """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
+
+    Returns the states at the targets, the step size to continue with, and
+    :class:`IntegrationStats`. After a failure the state is frozen at the
+    last good step (never non-finite) and ``stats.status`` says why.
+    """
+
+    def to_target(carry, t1):
+        t, y, h, n_acc, n_rej, status, worst = carry
+
+        def cond(c):
+            t, y, h, n_acc, n_rej, status, worst = c
+            return (t < t1) & (status == STATUS_OK)
+
+        def body(c):
+            t, y, h, n_acc, n_rej, status, worst = c
+            h_try = jnp.minimum(h, t1 - t)
+            y_new, err = rodas4_step(acc, t, y, h_try)
+            enorm, ratio = _error_norm(err, y, y_new, ctrl)
+            finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
+            accept = finite & (enorm <= 1.0)
+            fac = jnp.where(
+                finite,
+                jnp.clip(ctrl.safety * jnp.maximum(enorm, 1e-10) ** (-1.0 / ORDER),
+                         ctrl.fac_min, ctrl.fac_max),
+                ctrl.fac_min,
+            )
+            h_next = jnp.minimum(h_try * fac, ctrl.h_max)
+            # After landing on a target with a truncated step, keep the larger proposal.
+            h_next = jnp.where(accept & (h_try < h), jnp.maximum(h_next, h), h_next)
+            t_new = jnp.where(accept, t + h_try, t)
+            y_out = jnp.where(accept, y_new, y)
+            n_acc = n_acc + accept.astype(n_acc.dtype)
+            n_rej = n_rej + (~accept).astype(n_rej.dtype)
+            worst_new = jnp.argmax(jnp.where(jnp.isfinite(ratio), jnp.abs(ratio), jnp.inf))
+            status = jnp.where(h_next < ctrl.h_min, STATUS_STEP_UNDERFLOW, status)
+            status = jnp.where(n_acc + n_rej >= ctrl.max_steps, STATUS_MAX_STEPS, status)
+            return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype))
+
+        carry = jax.lax.while_loop(cond, body, (t, y, h, n_acc, n_rej, status, worst))
+        return carry, carry[1]
+
+    zero = jnp.zeros((), dtype=jnp.int64)
+    init = (
+        jnp.asarray(t0, dtype=y0.dtype),
+        y0,
+        jnp.asarray(h0, dtype=y0.dtype),
+        zero,
+        zero,
+        zero,
+        zero,
+    )
+    carry, ys = jax.lax.scan(to_target, init, t_targets)
+    t, y, h, n_acc, n_rej, status, worst = carry
+    status = jnp.where((status == STATUS_OK) & ~jnp.all(jnp.isfinite(ys)), STATUS_NONFINITE, status)
+    return ys, h, IntegrationStats(n_acc, n_rej, status, t, worst)
+
+
+def integrate_fixed(
+    acc: AccelerationFn, t0: Array, y0: Float[Array, " n"], h: Array, n_steps: int
+) -> tuple[Float[Array, " n"], Float[Array, ""]]:
+    """``n_steps`` Rodas4 steps of size ``h`` (s); returns the final state and the max error norm.
+
+    The error estimate of each step is kept (relative to the state's scale,
+    RMS over components with atol 1e-12) so that callers can report it.
+    """
+
+    def body(carry, _):
+        t, y, emax = carry
+        y_new, err = rodas4_step(acc, t, y, h)
+        enorm = jnp.sqrt(jnp.mean((err / (1e-12 + jnp.abs(y_new))) ** 2))
+        return (t + h, y_new, jnp.maximum(emax, enorm)), None
+
+    (t, y, emax), _ = jax.lax.scan(
+        body, (jnp.asarray(t0, dtype=y0.dtype), y0, jnp.zeros((), dtype=y0.dtype)), None,
+        length=n_steps,
+    )
+    return y, emax

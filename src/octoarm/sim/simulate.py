@@ -1,0 +1,222 @@
+"""``simulate(params, state0, schedule, times) -> Trajectory`` (MODEL.md 8, 10).
+
+The arm's first-order system y = (q, qd), y' = (qd, M^-1 (f + G^T p)), is
+integrated by the stiff Rodas4 method of :mod:`octoarm.sim.integrators`
+with adaptive steps, landing exactly on every requested output time. The
+run proceeds in chunks of output times, each one call of a single compiled
+function (compiled once per arm size and schedule type, reused across chunks
+and runs); a progress bar appears on runs longer than a few seconds.
+
+A run that fails (step size collapsing, too many steps, a non-finite state)
+raises :class:`SimulationUnstable` naming the time and the segment; nothing
+non-finite is ever returned.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+from tqdm.auto import tqdm
+
+from octoarm.model import geometry
+from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
+from octoarm.model.params import ArmParams
+from octoarm.model.posture import ArmState
+from octoarm.sim.integrators import (
+    STATUS_MAX_STEPS,
+    STATUS_NONFINITE,
+    STATUS_OK,
+    STATUS_STEP_UNDERFLOW,
+    StepControl,
+    integrate_adaptive,
+)
+from octoarm.sim.schedules import ActivationSchedule, as_schedule, check_activations
+
+POSITION_ATOL_M = 1e-9  # MODEL.md 8 [REC]
+VELOCITY_ATOL_M_S = 1e-7  # MODEL.md 8 [REC]
+
+
+class SimulationUnstable(RuntimeError):
+    """The integration failed; the message names the time (s) and the segment."""
+
+    def __init__(self, message: str, time_s: float, segment: int):
+        super().__init__(message)
+        self.time_s = time_s
+        self.segment = segment
+
+
+def arm_acceleration_fn(params: ArmParams, schedule: ActivationSchedule, external=None):
+    """acc(t, q, v) of the arm for flattened node positions q (m) and velocities v (m/s)."""
+    shape = params.rest_positions.shape
+
+    def acc(t, q, v):
+        a = acceleration(params, q.reshape(shape), v.reshape(shape), schedule(t), external)
+        return a.ravel()
+
+    return acc
+
+
+def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepControl:
+    """Step control with MODEL.md 8's per-state absolute tolerances (1e-9 m, 1e-7 m/s)."""
+    n = params.rest_positions.size
+    atol = jnp.concatenate([jnp.full(n, POSITION_ATOL_M), jnp.full(n, VELOCITY_ATOL_M_S)])
+    return StepControl(rtol=rtol, atol=atol, **kwargs)
+
+
+@eqx.filter_jit
+def advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl):
+    """Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive)."""
+    acc = arm_acceleration_fn(params, schedule, external)
+    return integrate_adaptive(acc, t0, y0, targets, h0, control)
+
+
+class Trajectory(eqx.Module):
+    """A simulated run sampled at the output times.
+
+    Shapes: T output times, N segments, M = 3N+1 muscles.
+    """
+
+    times: Float[Array, " T"]  # s
+    positions: Float[Array, "T N+1 2 2"]  # m
+    velocities: Float[Array, "T N+1 2 2"]  # m/s
+    activations: Float[Array, "T M"]  # 1
+    forces: ForceBreakdown  # every field with a leading T axis
+    areas: Float[Array, "T N"]  # m^2
+    area_relative_error: Float[Array, "T N"]  # (A - A0)/A0
+    energy_kinetic: Float[Array, " T"]  # J
+    energy_elastic: Float[Array, " T"]  # J (muscle elastic, reference lambda = 1)
+    energy_gravitational: Float[Array, " T"]  # J
+    n_accepted_steps: int
+    n_rejected_steps: int
+    wall_time_s: float
+
+    def state_at(self, index: int) -> ArmState:
+        """Full state at output index ``index`` (to restart from, e.g. for probes)."""
+        return ArmState(self.positions[index], self.velocities[index])
+
+    @property
+    def max_area_error(self) -> float:
+        """Worst |relative area error| over all segments and saved times."""
+        return float(jnp.max(jnp.abs(self.area_relative_error)))
+
+
+@eqx.filter_jit
+def diagnostics(params: ArmParams, schedule, external, times, positions, velocities):
+    """Forces, areas and energies at saved states (vectorised over the time axis)."""
+
+    def one(t, pos, vel):
+        a = schedule(t)
+        fb = force_breakdown(params, pos, vel, a, external)
+        area = geometry.segment_areas(pos)
+        en = energies(params, pos, vel, a)
+        return a, fb, area, en
+
+    return jax.vmap(one)(times, positions, velocities)
+
+
+def _failure(status: int, t_fail: float, worst: int, params: ArmParams) -> SimulationUnstable:
+    per_half = params.rest_positions.size
+    boundary = (worst % per_half) // 4
+    segment = max(boundary - 1, 0) if boundary == params.n_segments else boundary
+    reason = {
+        STATUS_STEP_UNDERFLOW: "the step size fell below its minimum",
+        STATUS_MAX_STEPS: "the step budget ran out",
+        STATUS_NONFINITE: "the state became non-finite",
+    }.get(status, f"status {status}")
+    return SimulationUnstable(
+        f"simulation unstable at t = {t_fail:.6g} s: {reason}; the largest error is at "
+        f"boundary {boundary} (segment {segment})",
+        t_fail,
+        segment,
+    )
+
+
+def simulate(
+    params: ArmParams,
+    state0: ArmState,
+    schedule,
+    times_s,
+    *,
+    external=None,
+    control: StepControl | None = None,
+    chunk: int = 25,
+    progress: bool = True,
+) -> Trajectory:
+    """Simulate the arm from ``state0`` and sample it at ``times_s`` (s, increasing, first = start).
+
+    ``schedule``: an :class:`ActivationSchedule`, a constant (3N+1,) vector
+    or a JAX-traceable callable. ``external``: optional constant nodal forces
+    (N+1, 2, 2) in N. ``control``: step control (default rtol 1e-6 with
+    MODEL.md 8 tolerances). Raises :class:`SimulationUnstable` on failure and
+    ``ActivationError`` when the schedule leaves [0, 1] at an output time.
+    """
+    schedule = as_schedule(params, schedule)
+    times = np.asarray(times_s, dtype=np.float64)
+    if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)):
+        raise ValueError(f"times_s must be a 1-D array of finite times, got {times_s!r}")
+    if np.any(np.diff(times) <= 0):
+        raise ValueError("times_s must increase strictly")
+    y0 = np.asarray(state0.flat())
+    if not np.all(np.isfinite(y0)):
+        raise ValueError("initial state contains non-finite values")
+    acts = np.asarray(jax.jit(jax.vmap(schedule))(jnp.asarray(times)))
+    check_activations(acts, params.n_segments, "schedule output")
+    control = control if control is not None else default_control(params)
+
+    start = _time.perf_counter()
+    targets = times[1:]
+    n_chunks = -(-targets.size // chunk) if targets.size else 0
+    ys = [y0[None, :]]
+    t = times[0]
+    y = jnp.asarray(y0)
+    h = jnp.asarray(control.h_initial)
+    n_acc = n_rej = 0
+    bar = tqdm(
+        total=float(times[-1] - times[0]),
+        unit="sim-s",
+        delay=3.0,
+        disable=not progress,
+        bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]",
+    )
+    try:
+        for c in range(n_chunks):
+            block = targets[c * chunk : (c + 1) * chunk]
+            padded = np.concatenate([block, np.full(chunk - block.size, block[-1])])
+            out, h, stats = advance(params, schedule, external, t, y, jnp.asarray(padded), h, control)
+            status = int(stats.status)
+            if status != STATUS_OK:
+                raise _failure(status, float(stats.fail_time), int(stats.worst_component), params)
+            out = np.asarray(out)[: block.size]
+            ys.append(out)
+            y = jnp.asarray(out[-1])
+            bar.update(float(block[-1] - t))
+            t = block[-1]
+            n_acc += int(stats.n_accepted)
+            n_rej += int(stats.n_rejected)
+    finally:
+        bar.close()
+    y_all = np.concatenate(ys, axis=0)
+    states = ArmState.from_flat(jnp.asarray(y_all), params.rest_positions.shape)
+    a, fb, area, en = diagnostics(
+        params, schedule, external, jnp.asarray(times), states.positions, states.velocities
+    )
+    return Trajectory(
+        times=jnp.asarray(times),
+        positions=states.positions,
+        velocities=states.velocities,
+        activations=a,
+        forces=fb,
+        areas=area,
+        area_relative_error=(area - params.rest_area) / params.rest_area,
+        energy_kinetic=en["kinetic"],
+        energy_elastic=en["elastic"],
+        energy_gravitational=en["gravitational"],
+        n_accepted_steps=n_acc,
+        n_rejected_steps=n_rej,
+        wall_time_s=_time.perf_counter() - start,
+    )
