@@ -216,7 +216,8 @@ class HillMuscleLaw(MuscleLaw):
     Fields: ``sigma_max`` (N/m^2, 8e4), ``v_max_per_lm`` (1/s, 10: v_max = 10 l_m
     per second), ``fv_smoothing`` (C^1 band width in v*, 0.02 [REC]),
     ``c_visc`` (optional passive damping coefficient, MODEL.md 4.7, default 0
-    [REC]: not part of the paper's model), ``curves`` (f_a, f_p).
+    [REC]: not part of the paper's model), ``curves`` (f_a, f_p),
+    ``velocity_dependent`` (False forces f_v = 1: conservative muscles).
 
     Static tension: A sigma_max (a f_a + f_p). Damping tension:
     A sigma_max a f_a (f_v - 1) + c_visc sigma_max A v*.
@@ -227,6 +228,7 @@ class HillMuscleLaw(MuscleLaw):
     fv_smoothing: float = 0.02
     c_visc: float = 0.0
     curves: ForceLengthCurves = PlaceholderCurves()
+    velocity_dependent: bool = eqx.field(static=True, default=True)
 
     def tension(self, length, velocity, activation, area, optimal_length, rest_length):
         lam = length / optimal_length
@@ -235,7 +237,10 @@ class HillMuscleLaw(MuscleLaw):
         active = activation * self.curves.active(lam)
         static = f_max * (active + self.curves.passive(lam))
         # f_v >= 0 so the total a f_a f_v + f_p stays >= 0 (muscles only pull).
-        damping = f_max * active * (force_velocity(vstar, self.fv_smoothing) - 1.0)
+        if self.velocity_dependent:
+            damping = f_max * active * (force_velocity(vstar, self.fv_smoothing) - 1.0)
+        else:  # f_v forced to 1: conservative muscles (energy tests, MODEL.md 8)
+            damping = jnp.zeros_like(static)
         damping = damping + self.c_visc * f_max * vstar
         return static, damping
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
+import numpy as np
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -75,8 +76,29 @@ ORDER = 4
 AccelerationFn = Callable[[Array, Array, Array], Array]
 
 
+def _tableau() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rodas4 as uniform stage arrays: u_i = y + a[i] @ k, rhs_i = f(t + c_i h, u_i) + h d_i f_t + c[i] @ k / h.
+
+    Stage 6 starts from y5 + k5 (a[5] = a[4] with a_65 = 1); y_new = u_6 + k_6.
+    """
+    a = np.zeros((6, 6))
+    c = np.zeros((6, 6))
+    for (i, j), v in A.items():
+        a[i - 1, j - 1] = v
+    a[5, :4] = a[4, :4]
+    a[5, 4] = 1.0
+    for (i, j), v in C.items():
+        c[i - 1, j - 1] = v
+    ct = np.array([0.0] + [CT[i] for i in range(2, 7)])
+    d = np.array([D[i] for i in range(1, 7)])
+    return a, c, ct, d
+
+
+_A_MAT, _C_MAT, _C_T, _D_VEC = _tableau()
+
+
 def rodas4_step(
-    acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array
+    acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, autonomous: bool = False
 ) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
     """One Rodas4 step of size ``h`` (s) for y = (q, v), y' = (v, acc(t, q, v)).
 
@@ -85,6 +107,9 @@ def rodas4_step(
     AD, and the stage systems (I/(h gamma) - J) k = r are reduced exactly to
     the half-size system (alpha I - A_v - A_q/alpha) k_v = r_v + A_q r_q/alpha,
     k_q = (r_q + k_v)/alpha with alpha = 1/(h gamma): one n x n LU per step.
+    The six stages run in a ``fori_loop`` so the vector field is traced once
+    (short compile times). ``autonomous=True`` skips the df/dt term (e.g. an
+    activation held constant during a probe).
     """
     n = y.shape[0] // 2
 
@@ -93,29 +118,27 @@ def rodas4_step(
 
     jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
     a_q, a_v = jac[:, :n], jac[:, n:]
-    _, dacc_dt = jax.jvp(lambda tt: acc(tt, y[:n], y[n:]), (t,), (jnp.ones_like(t),))
-    dfdt = jnp.concatenate([jnp.zeros(n, dtype=y.dtype), dacc_dt])
+    if autonomous:
+        dfdt = jnp.zeros_like(y)
+    else:
+        _, dacc_dt = jax.jvp(lambda tt: acc(tt, y[:n], y[n:]), (t,), (jnp.ones_like(t),))
+        dfdt = jnp.concatenate([jnp.zeros(n, dtype=y.dtype), dacc_dt])
     alpha = 1.0 / (h * GAMMA)
     lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
+    a_mat = jnp.asarray(_A_MAT, dtype=y.dtype)
+    c_mat = jnp.asarray(_C_MAT, dtype=y.dtype)
+    c_t = jnp.asarray(_C_T, dtype=y.dtype)
+    d_vec = jnp.asarray(_D_VEC, dtype=y.dtype)
 
-    def solve(r):
+    def stage(i, ks):
+        u = y + a_mat[i] @ ks
+        r = field(t + c_t[i] * h, u) + (h * d_vec[i]) * dfdt + (c_mat[i] @ ks) / h
         k_v = jsl.lu_solve(lu, r[n:] + a_q @ r[:n] / alpha)
-        return jnp.concatenate([(r[:n] + k_v) / alpha, k_v])
+        k = jnp.concatenate([(r[:n] + k_v) / alpha, k_v])
+        return ks.at[i].set(k)
 
-    ks = []
-    u = y
-    for i in range(1, 7):
-        if i <= 5:
-            u = y
-            for j in range(1, i):
-                u = u + A[(i, j)] * ks[j - 1]
-        else:
-            u = u + ks[4]  # stage 6 starts from y5 + k5
-        rhs = field(t + CT.get(i, 0.0) * h, u) + h * D[i] * dfdt
-        for j in range(1, i):
-            rhs = rhs + (C[(i, j)] / h) * ks[j - 1]
-        ks.append(solve(rhs))
-    y_new = u + ks[5]
+    ks = jax.lax.fori_loop(0, 6, stage, jnp.zeros((6,) + y.shape, dtype=y.dtype))
+    y_new = y + a_mat[5] @ ks + ks[5]
     return y_new, ks[5]
 
 
