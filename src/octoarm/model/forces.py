@@ -19,7 +19,7 @@ Pressure (MODEL.md 5.4, Lagrange multipliers, C = G^T)::
 
 p is a 2D pressure (N/m, force per unit edge length); the 3D pressure is
 P_k = p_k / d_k (Pa). M^-1 is zero at the clamped base nodes (MODEL.md 7).
-The tridiagonal system is solved in O(N) (``jax.lax.linalg.tridiagonal_solve``).
+The tridiagonal system is solved in O(N) (:func:`symmetric_tridiagonal_solve`).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ class ForceBreakdown(eqx.Module):
     p_dynamic: Float[Array, " N"]
     p_baumgarte: Float[Array, " N"]
     muscles: MuscleState
-    static_includes_external_pressure: bool = eqx.field(static=True, default=True)
+    static_includes_external_pressure: bool = eqx.field(static=True, default=False)
 
     def total(self) -> Float[Array, "N+1 2 2"]:
         """Sum of every contribution (N): what accelerates the nodes."""
@@ -216,10 +216,33 @@ def _pressure_solve(params: ArmParams, grads, rhs):
     off = inv_m[1:-1, VENTRAL] * jnp.sum(grads[:-1, 1] * grads[1:, 0], -1) + inv_m[
         1:-1, DORSAL
     ] * jnp.sum(grads[:-1, 2] * grads[1:, 3], -1)
-    zero = jnp.zeros(1, dtype=diag.dtype)
-    lower = jnp.concatenate([zero, off])
-    upper = jnp.concatenate([off, zero])
-    return jax.lax.linalg.tridiagonal_solve(lower, diag, upper, rhs)
+    return symmetric_tridiagonal_solve(diag, off, rhs)
+
+
+def symmetric_tridiagonal_solve(diag, off, rhs):
+    """Solve a symmetric positive definite tridiagonal system (Thomas algorithm, O(N)).
+
+    ``diag`` (N,), ``off`` (N-1,) the sub/super-diagonal, ``rhs`` (N, R).
+    Written as an unrolled sequence of elementwise operations (no pivoting:
+    the matrix is SPD) so that forward-mode derivatives and ``vmap`` batch
+    into wide vector operations instead of one small library call per
+    tangent, which made the Jacobian 60x the cost of one force evaluation.
+    """
+    n = diag.shape[0]
+    c_prime = []
+    r_prime = []
+    m = diag[0]
+    c_prime.append(off[0] / m if n > 1 else None)
+    r_prime.append(rhs[0] / m)
+    for i in range(1, n):
+        m = diag[i] - off[i - 1] * c_prime[i - 1]
+        c_prime.append(off[i] / m if i < n - 1 else None)
+        r_prime.append((rhs[i] - off[i - 1] * r_prime[i - 1]) / m)
+    x = [None] * n
+    x[n - 1] = r_prime[n - 1]
+    for i in range(n - 2, -1, -1):
+        x[i] = r_prime[i] - c_prime[i] * x[i + 1]
+    return jnp.stack(x, axis=0)
 
 
 def _g_minv(params: ArmParams, grads, f):

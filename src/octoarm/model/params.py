@@ -17,7 +17,8 @@ recommended defaults:
 * Baumgarte gains ``baumgarte_zeta`` = 1, ``baumgarte_omega`` = 200 rad/s (5.5);
 * drag: ``drag_velocity`` centroid, ``drag_area`` side (6.2, 12.2);
 * base clamped (``clamp_base``, 7, 12.7);
-* no added mass, no rotational inertia (3).
+* no added mass, no rotational inertia (3);
+* ``static_pressure_load``: which loads the static pressure answers (STIFFNESS.md 1).
 """
 
 from __future__ import annotations
@@ -51,15 +52,22 @@ class DragVelocity(enum.Enum):
 class StaticPressureLoad(enum.Enum):
     """Which loads the static pressure responds to (STIFFNESS.md 1, MODEL.md 5.4).
 
-    ``WITH_EXTERNAL`` (default, MODEL.md 5.4 lists the probe force in f_static):
-    the static pressure is the multiplier with every velocity term set to
-    zero, so in a static equilibrium it is the actual pressure.
-    ``CONFIGURATION_ONLY``: it responds to muscles and gravity only, so the
-    static force is a function of configuration and activation alone.
+    ``CONFIGURATION_ONLY`` (default): the static pressure is the multiplier
+    of the muscle elastic forces and gravity alone, so the static force is a
+    function of configuration and activation only, and K = -dF_static/dx is
+    a property of the arm. ``WITH_EXTERNAL``: the multiplier's response to
+    the external (probe) force counts as static too, as MODEL.md 5.4 lists
+    it; in a static equilibrium this is the actual pressure. Measured on the
+    reaching arm at t = 0.125 s, that response enters dF_static without any
+    displacement, so the perturbation estimate grows as 1/dt_probe (base
+    site: 2.4e5 N/m at 1 ms, 8.1e4 N/m at 3 ms) instead of converging
+    (CONFIGURATION_ONLY: 1744 and 1716 N/m): it is not a stiffness, hence the
+    default. The pressure's response to the external force is reported
+    apart in either case (``ForceBreakdown.pressure_external``).
     """
 
-    WITH_EXTERNAL = "with_external"
     CONFIGURATION_ONLY = "configuration_only"
+    WITH_EXTERNAL = "with_external"
 
 
 class ArmParams(eqx.Module):
@@ -142,15 +150,16 @@ def build_arm(
     baumgarte_omega: float = 200.0,
     drag_area: DragArea = DragArea.SIDE,
     drag_velocity: DragVelocity = DragVelocity.CENTROID,
-    static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
+    static_pressure_load: StaticPressureLoad = StaticPressureLoad.CONFIGURATION_ONLY,
     clamp_base: bool = True,
 ) -> ArmParams:
     """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
 
     Masses: each segment's rho_arm V_k is split equally among its four
     corners (MODEL.md 3). Muscle areas: longitudinal V_k / (2 l_k), transverse
-    w_i (l_(i-1) + l_i) / 2 (MODEL.md 4.4). Rest lengths: l_k and w_i;
-    optimal lengths l_r / ``rest_over_optimal``.
+    w_i (l_(i-1) + l_i) / 2 (MODEL.md 4.4). Rest lengths: the muscles'
+    lengths in the rest shape (longitudinal sqrt(l_k^2 + ((w_(k+1) - w_k)/2)^2),
+    transverse w_i); optimal lengths l_r / ``rest_over_optimal``.
     """
     widths = np.asarray(widths, dtype=np.float64)
     lengths = np.asarray(segment_lengths, dtype=np.float64)
@@ -197,7 +206,11 @@ def build_arm(
     tributary[1:] += lengths / 2
     trans_area = widths * tributary
     muscle_area = np.concatenate([long_area, long_area, trans_area])
-    rest_length = np.concatenate([lengths, lengths, widths])
+    # rest length = the muscle's length in the rest shape (MODEL.md 4.4), so that
+    # lambda = rest_over_optimal exactly at rest; on a tapered arm the sides slope
+    # and the longitudinal rest length is sqrt(l^2 + (dw/2)^2), not l.
+    side = np.sqrt(lengths**2 + (0.5 * np.diff(widths)) ** 2)
+    rest_length = np.concatenate([side, side, widths])
 
     return ArmParams(
         n_segments=n,

@@ -97,6 +97,48 @@ def _tableau() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 _A_MAT, _C_MAT, _C_T, _D_VEC = _tableau()
 
 
+class RosenbrockMatrix(eqx.Module):
+    """The factorised stage matrix of one step: LU of (alpha I - A_v - A_q/alpha), A_q, alpha."""
+
+    lu: tuple
+    a_q: Array
+    alpha: Array
+
+    def solve(self, r: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
+        """Solve (I/(h gamma) - J) k = r for k, J = [[0, I], [A_q, A_v]]."""
+        n = r.shape[0] // 2
+        k_v = jsl.lu_solve(self.lu, r[n:] + self.a_q @ r[:n] / self.alpha)
+        return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
+
+
+def rosenbrock_matrix(acc: AccelerationFn, t, y, h) -> RosenbrockMatrix:
+    """Exact Jacobian of acc at (t, y) by forward-mode AD, reduced and factorised for step h."""
+    n = y.shape[0] // 2
+    jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
+    a_q, a_v = jac[:, :n], jac[:, n:]
+    alpha = 1.0 / (h * GAMMA)
+    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
+    return RosenbrockMatrix(lu, a_q, alpha)
+
+
+def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt):
+    """The six Rodas4 stages with a given factorised matrix; returns (y_new, k_6)."""
+    n = y.shape[0] // 2
+    a_mat = jnp.asarray(_A_MAT, dtype=y.dtype)
+    c_mat = jnp.asarray(_C_MAT, dtype=y.dtype)
+    c_t = jnp.asarray(_C_T, dtype=y.dtype)
+    d_vec = jnp.asarray(_D_VEC, dtype=y.dtype)
+
+    def stage(i, ks):
+        u = y + a_mat[i] @ ks
+        field = jnp.concatenate([u[n:], acc(t + c_t[i] * h, u[:n], u[n:])])
+        r = field + (h * d_vec[i]) * dfdt + (c_mat[i] @ ks) / h
+        return ks.at[i].set(matrix.solve(r))
+
+    ks = jax.lax.fori_loop(0, 6, stage, jnp.zeros((6,) + y.shape, dtype=y.dtype))
+    return y + a_mat[5] @ ks + ks[5], ks[5]
+
+
 def rodas4_step(
     acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, autonomous: bool = False
 ) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
@@ -112,34 +154,13 @@ def rodas4_step(
     activation held constant during a probe).
     """
     n = y.shape[0] // 2
-
-    def field(tt, yy):
-        return jnp.concatenate([yy[n:], acc(tt, yy[:n], yy[n:])])
-
-    jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
-    a_q, a_v = jac[:, :n], jac[:, n:]
+    matrix = rosenbrock_matrix(acc, t, y, h)
     if autonomous:
         dfdt = jnp.zeros_like(y)
     else:
         _, dacc_dt = jax.jvp(lambda tt: acc(tt, y[:n], y[n:]), (t,), (jnp.ones_like(t),))
         dfdt = jnp.concatenate([jnp.zeros(n, dtype=y.dtype), dacc_dt])
-    alpha = 1.0 / (h * GAMMA)
-    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
-    a_mat = jnp.asarray(_A_MAT, dtype=y.dtype)
-    c_mat = jnp.asarray(_C_MAT, dtype=y.dtype)
-    c_t = jnp.asarray(_C_T, dtype=y.dtype)
-    d_vec = jnp.asarray(_D_VEC, dtype=y.dtype)
-
-    def stage(i, ks):
-        u = y + a_mat[i] @ ks
-        r = field(t + c_t[i] * h, u) + (h * d_vec[i]) * dfdt + (c_mat[i] @ ks) / h
-        k_v = jsl.lu_solve(lu, r[n:] + a_q @ r[:n] / alpha)
-        k = jnp.concatenate([(r[:n] + k_v) / alpha, k_v])
-        return ks.at[i].set(k)
-
-    ks = jax.lax.fori_loop(0, 6, stage, jnp.zeros((6,) + y.shape, dtype=y.dtype))
-    y_new = y + a_mat[5] @ ks + ks[5]
-    return y_new, ks[5]
+    return rodas4_stages(acc, t, y, h, matrix, dfdt)
 
 
 class StepControl(eqx.Module):
@@ -248,22 +269,64 @@ def integrate_adaptive(
 
 
 def integrate_fixed(
-    acc: AccelerationFn, t0: Array, y0: Float[Array, " n"], h: Array, n_steps: int
+    acc: AccelerationFn,
+    t0: Array,
+    y0: Float[Array, " n"],
+    h: Array,
+    n_steps: int,
+    autonomous: bool = False,
 ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
     """``n_steps`` Rodas4 steps of size ``h`` (s); returns the final state and the max error norm.
 
-    The error estimate of each step is kept (relative to the state's scale,
-    RMS over components with atol 1e-12) so that callers can report it.
+    The error norm of each step is the RMS of the embedded error estimate
+    relative to atol 1e-12 + |y|, so that callers can report it.
     """
 
     def body(carry, _):
         t, y, emax = carry
-        y_new, err = rodas4_step(acc, t, y, h)
+        y_new, err = rodas4_step(acc, t, y, h, autonomous)
         enorm = jnp.sqrt(jnp.mean((err / (1e-12 + jnp.abs(y_new))) ** 2))
         return (t + h, y_new, jnp.maximum(emax, enorm)), None
 
-    (t, y, emax), _ = jax.lax.scan(
-        body, (jnp.asarray(t0, dtype=y0.dtype), y0, jnp.zeros((), dtype=y0.dtype)), None,
-        length=n_steps,
-    )
+    init = (jnp.asarray(t0, dtype=y0.dtype), y0, jnp.zeros((), dtype=y0.dtype))
+    (t, y, emax), _ = jax.lax.scan(body, init, None, length=n_steps)
     return y, emax
+
+
+def integrate_fixed_shared(
+    acc_of_load: Callable,
+    y0: Float[Array, " n"],
+    loads,
+    h: Array,
+    n_steps: int,
+) -> tuple[Float[Array, " n"], Float[Array, "B n"]]:
+    """Autonomous fixed-step Rodas4 of a reference copy and B loaded copies sharing its Jacobian.
+
+    ``acc_of_load(load)`` returns the acceleration function acc(t, q, v)
+    under an external ``load``; ``loads`` is a pytree with a leading batch
+    axis B. The reference runs unloaded (``acc_of_load(None)``) with its exact
+    Jacobian; each loaded copy starts from the same ``y0`` and uses the
+    reference's factorised matrix at every step. For copies that stay within
+    a small perturbation of the reference (stiffness probes: displacements of
+    order 1e-7 m) this is a Rosenbrock step with a Jacobian that is off by
+    O(perturbation); it saves B Jacobians and factorisations per step. The
+    exact per-copy alternative is ``vmap`` of :func:`integrate_fixed`.
+    Returns (reference final state, copies' final states).
+    """
+    acc_ref = acc_of_load(None)
+    zero_dfdt = jnp.zeros_like(y0)
+
+    def body(carry, _):
+        y_ref, ys = carry
+        matrix = rosenbrock_matrix(acc_ref, 0.0, y_ref, h)
+        y_ref_new, _ = rodas4_stages(acc_ref, 0.0, y_ref, h, matrix, zero_dfdt)
+
+        def copy(y, load):
+            return rodas4_stages(acc_of_load(load), 0.0, y, h, matrix, zero_dfdt)[0]
+
+        return (y_ref_new, jax.vmap(copy)(ys, loads)), None
+
+    batch = jax.tree_util.tree_leaves(loads)[0].shape[0]
+    ys0 = jnp.broadcast_to(y0, (batch,) + y0.shape)
+    (y_ref, ys), _ = jax.lax.scan(body, (y0, ys0), None, length=n_steps)
+    return y_ref, ys

@@ -1,0 +1,304 @@
+"""The reaching study (Held et al. 2012, Section IV-A, Figures 1-3; STIFFNESS.md 4a).
+
+Simulate the reach (tapered arm, bent initial posture, travelling activation
+wave of 1 s), probe every site (boundaries 1..N; the clamped base boundary 0
+cannot be displaced) at ``n_times`` times over the motion, fit the stiffness
+ellipses, locate the bend point at each time, and summarise against the
+paper's reported findings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from octoarm.model import geometry
+from octoarm.model.layout import dorsal_slice, transverse_slice, ventral_slice
+from octoarm.model.params import ArmParams
+from octoarm.model.posture import ArmState
+from octoarm.sim.simulate import Trajectory, simulate
+from octoarm.stiffness.bendpoint import detect_bend
+from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.probe import ProbeSettings, StiffnessField, measure_stiffness
+
+PAPER_REACHING = {
+    "delta_orientation_at_bend_deg": 30.0,
+    "eig_error_major_away_pct": 3.2,
+    "eig_error_minor_away_pct": 8.0,
+    "eig_error_major_bend_pct": 4.2,
+    "eig_error_minor_bend_pct": 150.0,
+}
+
+ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this
+
+
+@dataclasses.dataclass(frozen=True)
+class ReachingSettings:
+    """Settings of the reaching study.
+
+    ``probe_times_s``: the times t0 to probe (s); default 101 times
+    0, 0.015, ..., 1.5 s. ``probe``: the probe force, interval and
+    directions. ``probe_steps``: fixed Rodas4 steps per probe interval.
+    """
+
+    probe_times_s: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.5, 101), 10))
+    probe: ProbeSettings = ProbeSettings()
+    probe_steps: int = 8
+
+    def __post_init__(self):
+        t = np.asarray(self.probe_times_s, dtype=np.float64)
+        if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ValueError(f"probe_times_s must be finite and strictly increasing, got {t}")
+        if self.probe_steps < 1:
+            raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
+
+
+def segment_activation(params: ArmParams, activations) -> np.ndarray:
+    """Mean activation of each segment's four muscles (two longitudinal, two transverse): (..., N)."""
+    a = np.asarray(activations)
+    n = params.n_segments
+    trans = a[..., transverse_slice(n)]
+    return 0.25 * (a[..., ventral_slice(n)] + a[..., dorsal_slice(n)] + trans[..., :-1] + trans[..., 1:])
+
+
+def site_activation(params: ArmParams, activations) -> np.ndarray:
+    """Mean activation around each site (boundaries 1..N): (..., N)."""
+    seg = segment_activation(params, activations)
+    nxt = np.concatenate([seg[..., 1:], seg[..., -1:]], axis=-1)
+    return 0.5 * (seg + nxt)
+
+
+def probe_trajectory(
+    model: OctopusArmModel,
+    trajectory: Trajectory,
+    probe_times_s,
+    sites,
+    settings: ProbeSettings,
+    *,
+    progress: bool = True,
+) -> StiffnessField:
+    """Probe a trajectory at some of its saved times (each must be one of them, to 1e-12 s)."""
+    times = np.asarray(trajectory.times)
+    want = np.asarray(probe_times_s, dtype=np.float64).reshape(-1)
+    idx = np.searchsorted(times, want).clip(0, times.size - 1)
+    for t, i in zip(want, idx):
+        if not (t >= times[0] - 1e-12 and t <= times[-1] + 1e-12):
+            raise ValueError(
+                f"probe time {t} s is outside the trajectory [{times[0]}, {times[-1]}] s"
+            )
+        if abs(times[i] - t) > 1e-12:
+            raise ValueError(f"probe time {t} s is not a saved time of the trajectory")
+    states = ArmState(trajectory.positions[idx], trajectory.velocities[idx])
+    return measure_stiffness(
+        model, states, trajectory.activations[idx], sites, settings, progress=progress
+    )
+
+
+def stiffness_dataset(
+    params: ArmParams, field: StiffnessField, times, sites, dim: str = "time"
+) -> xr.Dataset:
+    """The stiffness variables of a study as an xarray Dataset over (dim, site)."""
+    fit, el = field.fit, field.ellipse
+    arc = np.asarray(params.rest_arc_positions)[np.asarray(sites) + 1]
+    d2 = (dim, "site")
+    data = {
+        "K": ((dim, "site", "row", "col"), np.asarray(fit.K), {"units": "N/m",
+              "long_name": "stiffness matrix, -dF_static = K dx"}),
+        "K_std": ((dim, "site", "row", "col"), np.asarray(fit.K_std), {"units": "N/m"}),
+        "eig_major": (d2, np.asarray(el.eig_major), {"units": "N/m"}),
+        "eig_minor": (d2, np.asarray(el.eig_minor), {"units": "N/m"}),
+        "size": (d2, np.asarray(el.size), {"units": "(N/m)^2",
+                 "long_name": "ellipse area pi eig_major eig_minor"}),
+        "shape": (d2, np.asarray(el.shape), {"units": "1", "long_name": "eig_major / eig_minor"}),
+        "orientation": (d2, np.asarray(el.orientation_deg), {"units": "deg"}),
+        "delta_orientation": (d2, np.asarray(el.delta_orientation_deg), {"units": "deg",
+                              "long_name": "major axis minus local tangent, in (-90, 90]"}),
+        "tangential_stiffness": (d2, np.asarray(el.tangential_stiffness), {"units": "N/m"}),
+        "perpendicular_stiffness": (d2, np.asarray(el.perpendicular_stiffness), {"units": "N/m"}),
+        "eig_error_major": (d2, np.asarray(fit.eig_error_major), {"units": "1",
+                            "long_name": "relative one-sigma error of the larger eigenvalue"}),
+        "eig_error_minor": (d2, np.asarray(fit.eig_error_minor), {"units": "1"}),
+        "relative_residual": (d2, np.asarray(fit.relative_residual), {"units": "1"}),
+        "antisymmetric_norm": (d2, np.asarray(fit.antisymmetric_norm), {"units": "1"}),
+        "site_point": ((dim, "site", "component"), np.asarray(field.probes.point), {"units": "m"}),
+        "site_tangent": ((dim, "site", "component"), np.asarray(field.probes.tangent), {"units": "1"}),
+    }
+    ds = xr.Dataset(
+        {k: (v[0], v[1], v[2]) for k, v in data.items()},
+        coords={
+            dim: np.asarray(times),
+            "site": np.asarray(sites),
+            "site_arc_position": ("site", arc, {"units": "m", "long_name": "rest arc position"}),
+            "site_boundary": ("site", np.asarray(sites) + 1),
+            "row": ["x", "y"],
+            "col": ["x", "y"],
+            "component": ["x", "y"],
+        },
+    )
+    return ds
+
+
+def run_reaching(
+    params: ArmParams,
+    state0: ArmState,
+    schedule,
+    settings: ReachingSettings = ReachingSettings(),
+    *,
+    wave_speed_m_s: float | None = None,
+    progress: bool = True,
+) -> tuple[xr.Dataset, Trajectory]:
+    """Simulate the reach, probe every site at the probe times, and return the study Dataset.
+
+    ``wave_speed_m_s`` (for bend detection: the region nearest the wave
+    front, MODEL.md 10) defaults to L / 1 s.
+    """
+    times = np.asarray(settings.probe_times_s, dtype=np.float64)
+    traj = simulate(params, state0, schedule, times, progress=progress)
+    model = OctopusArmModel(params, probe_steps=settings.probe_steps)
+    sites = np.arange(model.n_sites)
+    field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
+    ds = stiffness_dataset(params, field, times, sites)
+
+    rest_arc = np.asarray(params.rest_arc_positions)
+    v_w = wave_speed_m_s if wave_speed_m_s is not None else float(rest_arc[-1]) / 1.0
+    front = jnp.asarray(v_w * (times - times[0]))
+    bend = detect_bend(traj.positions, front_arc_position=front, rest_arc_positions=params.rest_arc_positions)
+    has = np.asarray(bend.has_bend)
+    bend_site = np.where(has, np.asarray(bend.boundary) - 1, -1)
+    ds["bend_site"] = ("time", bend_site.astype(np.int64), {"long_name": "site of the bend point, -1 if none"})
+    ds["bend_arc_position"] = ("time", np.where(has, np.asarray(bend.arc_position), -1.0),
+                               {"units": "m", "long_name": "rest arc position of the bend, -1 if none"})
+    ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "deg"})
+    ds["positions"] = (("time", "boundary", "side", "component"), np.asarray(traj.positions), {"units": "m"})
+    ds["activations"] = (("time", "muscle"), np.asarray(traj.activations), {"units": "1"})
+    ds["segment_activation"] = (("time", "segment"), segment_activation(params, traj.activations), {"units": "1"})
+    ds["site_activation"] = (("time", "site"), site_activation(params, traj.activations), {"units": "1"})
+    ds["area_relative_error"] = (("time", "segment"), np.asarray(traj.area_relative_error), {"units": "1"})
+    ds = ds.assign_coords(side=["ventral", "dorsal"])
+    ds.attrs.update(
+        probe_force_n=float(settings.probe.force_n),
+        probe_duration_s=float(settings.probe.duration_s),
+        probe_directions=int(settings.probe.n_directions),
+        probe_steps=int(settings.probe_steps),
+        probe_force_split=model.force_split.value,
+        static_pressure_load=params.static_pressure_load.value,
+        simulation_accepted_steps=int(traj.n_accepted_steps),
+        simulation_rejected_steps=int(traj.n_rejected_steps),
+        max_area_error=float(traj.max_area_error),
+    )
+    return ds, traj
+
+
+def _nanmedian(x):
+    x = np.asarray(x, dtype=np.float64)
+    return float(np.median(x)) if x.size else float("nan")
+
+
+def reaching_summary(ds: xr.Dataset) -> dict:
+    """Compare the study with the paper's Section IV-A findings (every number measured here).
+
+    Definitions: a site is *activated* when the mean activation of its
+    neighbouring muscles exceeds 0.5 (unactivated muscles have no elastic
+    force below their optimal length, so the distal arm ahead of the wave
+    is floppy and its ellipse undefined); *at the bend* means the bend site
+    at that time; *away from the bend* means activated sites more than two
+    sites from it (or any activated site when there is no bend).
+    """
+    bend = ds["bend_site"].values
+    n_t, n_s = ds.sizes["time"], ds.sizes["site"]
+    sites = np.arange(n_s)[None, :]
+    active = ds["site_activation"].values > ACTIVE_THRESHOLD
+    has_bend = bend[:, None] >= 0
+    at_bend = has_bend & (sites == bend[:, None])
+    away = active & (~has_bend | (np.abs(sites - bend[:, None]) > 2))
+    dori = ds["delta_orientation"].values
+    err_maj = 100 * ds["eig_error_major"].values
+    err_min = 100 * ds["eig_error_minor"].values
+    turn_sign = np.sign(ds["bend_max_turn"].values)[:, None] * np.ones((1, n_s))
+    outward = -turn_sign * dori  # > 0: the major axis tilts toward the bend's convex side
+
+    size = ds["size"].values
+    times = ds["time"].values
+    onset = np.full(n_s, np.nan)
+    after_bend_fraction = np.full(n_s, np.nan)
+    arc = ds["site_arc_position"].values
+    bend_arc = ds["bend_arc_position"].values
+    for s in range(n_s):
+        col = size[:, s]
+        final = np.max(col)
+        if final > 0:
+            above = np.flatnonzero(col >= 0.5 * final)
+            onset[s] = times[above[0]] if above.size else np.nan
+        passed = np.flatnonzero((bend_arc > arc[s]) | ((bend_arc < 0) & (times > 0.5)))
+        if passed.size and final > col[0]:
+            t_pass = passed[0]
+            log_size = np.log(np.maximum(col, 1e-300))
+            total = log_size.max() - log_size[0]
+            after = log_size.max() - log_size[t_pass]
+            after_bend_fraction[s] = float(np.clip(after / total, 0, 1)) if total > 0 else np.nan
+    valid = np.isfinite(onset)
+    order_pairs = np.diff(onset[valid])
+    summary = {
+        "alignment_away_from_bend": {
+            "median_abs_delta_orientation_deg": _nanmedian(np.abs(dori[away])),
+            "p90_abs_delta_orientation_deg": float(np.percentile(np.abs(dori[away]), 90)) if away.any() else None,
+            "n_points": int(away.sum()),
+            "paper": "ellipses generally aligned with the tangent",
+        },
+        "deviation_at_bend": {
+            "median_abs_delta_orientation_deg": _nanmedian(np.abs(dori[at_bend])),
+            "median_outward_delta_orientation_deg": _nanmedian(outward[at_bend]),
+            "median_shape_at_bend": _nanmedian(ds["shape"].values[at_bend]),
+            "median_shape_away": _nanmedian(ds["shape"].values[away]),
+            "n_points": int(at_bend.sum()),
+            "paper_deg": PAPER_REACHING["delta_orientation_at_bend_deg"],
+            "paper": "elongated, pointing outward about 30 deg from the arm",
+        },
+        "proximal_before_distal": {
+            "stiffening_onset_time_s": [None if not np.isfinite(v) else float(v) for v in onset],
+            "fraction_of_site_pairs_in_order": float(np.mean(order_pairs >= 0)) if order_pairs.size else None,
+            "median_fraction_of_log_size_increase_after_bend_passes": _nanmedian(
+                after_bend_fraction[np.isfinite(after_bend_fraction)]
+            ),
+            "paper": "proximal sites stiffen first; most stiffening after the bend has passed",
+        },
+        "fit_errors_pct": {
+            "away_p90_major": float(np.percentile(err_maj[away], 90)) if away.any() else None,
+            "away_p90_minor": float(np.percentile(err_min[away], 90)) if away.any() else None,
+            "away_median_major": _nanmedian(err_maj[away]),
+            "away_median_minor": _nanmedian(err_min[away]),
+            "bend_max_major": float(np.max(err_maj[at_bend])) if at_bend.any() else None,
+            "bend_max_minor": float(np.max(err_min[at_bend])) if at_bend.any() else None,
+            "bend_median_major": _nanmedian(err_maj[at_bend]),
+            "bend_median_minor": _nanmedian(err_min[at_bend]),
+            "paper_away_major": PAPER_REACHING["eig_error_major_away_pct"],
+            "paper_away_minor": PAPER_REACHING["eig_error_minor_away_pct"],
+            "paper_bend_major": PAPER_REACHING["eig_error_major_bend_pct"],
+            "paper_bend_minor": PAPER_REACHING["eig_error_minor_bend_pct"],
+            "definition": "relative one-sigma eigenvalue error from the least-squares covariance "
+            "(octoarm.stiffness.fit); 'away' = 90th percentile over activated sites more than "
+            "two sites from the bend",
+        },
+        "n_times": int(n_t),
+        "n_sites": int(n_s),
+    }
+    return _finite_json(summary)
+
+
+def _finite_json(obj):
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def centreline_mm(positions) -> np.ndarray:
+    """Centreline points in mm (for plots)."""
+    return 1e3 * np.asarray(geometry.centreline(jnp.asarray(positions)))

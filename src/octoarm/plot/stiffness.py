@@ -1,0 +1,165 @@
+"""Figures of the stiffness studies (Held et al. 2012, Figures 1-3), from a study Dataset.
+
+Every figure is written atomically as PNG; units are on every axis. Ellipses
+are drawn with semi-axes proportional to the eigenvalues of the symmetrised
+stiffness along their eigenvectors, each scaled so its major semi-axis has a
+fixed length on the page ("scaled to appear roughly the same size, shape and
+angle preserved", the paper's Figure 2). Negative minor eigenvalues (a site
+that is unstable in that direction, e.g. the floppy unactivated distal arm)
+are drawn as a degenerate ellipse of zero minor axis.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from octoarm.io.netcdf import atomic_path
+from octoarm.plot.arm import ACTIVATION_CMAP, ACTIVATION_LABEL, animate_arm, arm_limits_mm, draw_arm
+
+MM_PER_M = 1e3
+
+
+def _figure(figsize) -> Figure:
+    fig = Figure(figsize=figsize, dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def ellipse_points_mm(center_mm, eig_major, eig_minor, orientation_deg, major_mm, n=48):
+    """Outline (n, 2) in mm of a stiffness ellipse scaled to a major semi-axis of ``major_mm``."""
+    ratio = 0.0 if eig_major <= 0 else max(eig_minor, 0.0) / eig_major
+    th = np.linspace(0, 2 * np.pi, n)
+    a = np.deg2rad(orientation_deg)
+    u = np.array([np.cos(a), np.sin(a)])
+    v = np.array([-np.sin(a), np.cos(a)])
+    pts = major_mm * (np.cos(th)[:, None] * u + ratio * np.sin(th)[:, None] * v)
+    return np.asarray(center_mm) + pts
+
+
+def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="navy"):
+    """Draw the ellipses of every site at time index ``ti`` on ``ax`` (mm)."""
+    for s in range(ds.sizes["site"]):
+        c = MM_PER_M * ds["site_point"].values[ti, s]
+        pts = ellipse_points_mm(
+            c,
+            float(ds["eig_major"].values[ti, s]),
+            float(ds["eig_minor"].values[ti, s]),
+            float(ds["orientation"].values[ti, s]),
+            major_mm,
+        )
+        ax.plot(pts[:, 0], pts[:, 1], color=color, linewidth=0.8, zorder=5)
+
+
+def _mark_bend(ax, ds, ti):
+    b = int(ds["bend_site"].values[ti])
+    if b < 0:
+        return
+    p = MM_PER_M * ds["site_point"].values[ti, b]
+    t = ds["site_tangent"].values[ti, b]
+    n = np.array([-t[1], t[0]])
+    tail = p - 25 * n
+    ax.annotate("", xy=p, xytext=tail, arrowprops=dict(color="blue", width=1.5, headwidth=6), zorder=6)
+
+
+def _nearest(values, target):
+    return int(np.argmin(np.abs(np.asarray(values) - target)))
+
+
+def figure1(ds: xr.Dataset, path, time_s: float = 0.125, arc_m: float = 0.095, angle_deg: float = 45.0):
+    """Figure 1: the arm at ``time_s`` with the probed site nearest ``arc_m`` from the base and a force arrow."""
+    ti = _nearest(ds["time"].values, time_s)
+    si = _nearest(ds["site_arc_position"].values, arc_m)
+    fig = _figure((7, 5))
+    ax = fig.add_subplot()
+    draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
+    p = MM_PER_M * ds["site_point"].values[ti, si]
+    ax.plot(*p, "o", color="white", markeredgecolor="black", markersize=9, zorder=6)
+    d = np.array([np.cos(np.deg2rad(angle_deg)), np.sin(np.deg2rad(angle_deg))])
+    ax.annotate("F_ext", xy=p, xytext=p - 30 * d, arrowprops=dict(color="black", width=1.2, headwidth=7),
+                zorder=7)
+    ax.set_title(
+        f"Probe at t = {ds['time'].values[ti]:.3f} s, site {si} "
+        f"({ds['site_arc_position'].values[si] * 1e3:.0f} mm from the base)"
+    )
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    fig.colorbar(ScalarMappable(norm=Normalize(0, 1), cmap=ACTIVATION_CMAP), ax=ax, label=ACTIVATION_LABEL)
+    return _save(fig, path)
+
+
+def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), major_mm: float = 5.0):
+    """Figure 2: ellipses on the arm at several times, segments coloured by activation, bend marked."""
+    idx = [_nearest(ds["time"].values, t) for t in times_s]
+    limits = arm_limits_mm(ds["positions"].values[idx])
+    fig = _figure((12, 7))
+    axes = fig.subplots(2, 3, squeeze=False).ravel()
+    for ax, ti in zip(axes, idx):
+        draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
+        draw_ellipses(ax, ds, ti, major_mm)
+        _mark_bend(ax, ds, ti)
+        ax.set_xlim(limits[0][0] - 10, limits[0][1] + 10)
+        ax.set_ylim(limits[1][0] - 10, limits[1][1] + 10)
+        ax.set_title(f"t = {ds['time'].values[ti]:.3f} s")
+    fig.suptitle("Stiffness ellipses during reaching (each scaled to the same major axis; "
+                 "blue arrow: bend point)")
+    return _save(fig, path)
+
+
+def figure3(ds: xr.Dataset, path, x: str = "time"):
+    """Figure 3: ellipse size, shape and delta orientation against time, one curve per site."""
+    fig = _figure((9, 10))
+    axes = fig.subplots(3, 1, sharex=True)
+    t = ds[x].values
+    import matplotlib as mpl
+    cmap = mpl.colormaps["viridis"]
+    n_s = ds.sizes["site"]
+    for s in range(n_s):
+        col = cmap(s / max(n_s - 1, 1))
+        size = ds["size"].values[:, s]
+        axes[0].semilogy(t, np.where(size > 0, size, np.nan), color=col, lw=1)
+        shape = ds["shape"].values[:, s]
+        axes[1].semilogy(t, np.where(shape > 0, shape, np.nan), color=col, lw=1)
+        axes[2].plot(t, ds["delta_orientation"].values[:, s], color=col, lw=1)
+    if "bend_site" in ds:
+        b = ds["bend_site"].values
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        axes[2].scatter(t[b >= 0], np.zeros((b >= 0).sum()), s=4, color="blue", label="bend present")
+    axes[0].set_ylabel("size = pi l_max l_min ((N/m)^2)")
+    axes[1].set_ylabel("shape = l_max / l_min (-)")
+    axes[2].set_ylabel("delta orientation (deg)")
+    axes[2].set_xlabel("time (s)" if x == "time" else x)
+    sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(1, n_s), cmap=cmap)
+    fig.colorbar(sm, ax=list(axes), label="site (boundary index from the base)")
+    fig.suptitle("Stiffness ellipse size, shape and orientation relative to the arm tangent")
+    return _save(fig, path)
+
+
+def animate_ellipses(ds: xr.Dataset, path, major_mm: float = 5.0, max_frames: int = 101):
+    """GIF of the ellipses on the moving arm."""
+
+    def overlay(ax, ti):
+        draw_ellipses(ax, ds, ti, major_mm)
+        _mark_bend(ax, ds, ti)
+
+    return animate_arm(
+        ds["time"].values,
+        ds["positions"].values,
+        ds["segment_activation"].values,
+        path,
+        fps=10,
+        max_frames=max_frames,
+        overlay=overlay,
+    )

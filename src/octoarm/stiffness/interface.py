@@ -1,0 +1,170 @@
+"""The probeable-model interface: what a model must expose to have its stiffness measured.
+
+Held et al. (2012) claim their perturbation method works "for any motion for
+any dynamic model". This interface is how: the probe engine
+(:mod:`octoarm.stiffness.probe`) calls a model only through these methods,
+all pure and ``vmap``-able over states, activations, sites and forces.
+
+A model has a *state* pytree (e.g. node positions and velocities), an
+*activation* pytree (its control input u, held constant during a probe),
+and ``n_sites`` probe sites indexed 0..n_sites-1 (an integer that may be a
+traced array). It implements:
+
+* ``site_point(state, site) -> (2,)``: position of the probed point (m);
+* ``site_tangent(state, site) -> (2,)``: local unit tangent of the body there;
+* ``point_load(site, force) -> load``: the external load pytree that pushes
+  the site with ``force`` (2,) N (``zero_load()`` is the unpushed load);
+* ``static_site_force(state, activation, load, site) -> (2,)``: the static
+  force acting at the point (N, STIFFNESS.md 1: no damping, no drag, no
+  velocity-dependent constraint force, and not the applied force itself);
+* ``run(state, activation, load, duration_s) -> state``: advance the state
+  for ``duration_s`` with the activation and the load held constant.
+
+Implementations here: :class:`OctopusArmModel` (the arm of MODEL.md); in
+``examples/`` and :mod:`octoarm.stiffness.springs`: a chain of point masses
+and springs with a closed-form stiffness.
+"""
+
+from __future__ import annotations
+
+import abc
+import enum
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from octoarm.model import geometry
+from octoarm.model.forces import force_breakdown
+from octoarm.model.layout import DORSAL, VENTRAL
+from octoarm.model.params import ArmParams
+from octoarm.model.posture import ArmState
+from octoarm.sim.integrators import integrate_fixed, integrate_fixed_shared
+from octoarm.sim.schedules import ConstantActivation
+from octoarm.sim.simulate import arm_acceleration_fn
+
+
+class ProbeableModel(eqx.Module):
+    """Strategy: a dynamic model whose point stiffness can be probed (see module docstring)."""
+
+    @property
+    @abc.abstractmethod
+    def n_sites(self) -> int:
+        """Number of probe sites."""
+
+    @abc.abstractmethod
+    def site_point(self, state, site) -> Float[Array, " 2"]:
+        """Position of probe site ``site`` (m)."""
+
+    @abc.abstractmethod
+    def site_tangent(self, state, site) -> Float[Array, " 2"]:
+        """Unit tangent of the body at ``site``."""
+
+    @abc.abstractmethod
+    def zero_load(self):
+        """The load pytree with no external force."""
+
+    @abc.abstractmethod
+    def point_load(self, site, force: Float[Array, " 2"]):
+        """Load pytree pushing ``site`` with ``force`` (N)."""
+
+    @abc.abstractmethod
+    def static_site_force(self, state, activation, load, site) -> Float[Array, " 2"]:
+        """Static force at ``site`` (N), STIFFNESS.md 1."""
+
+    @abc.abstractmethod
+    def run(self, state, activation, load, duration_s):
+        """State after ``duration_s`` (s) with activation and load held constant."""
+
+    def run_batch(self, state, activation, loads, duration_s):
+        """Unloaded run and one run per load (leading axis B) from one state.
+
+        Returns (unloaded end state, batched end states). The default runs
+        each copy with :meth:`run` under ``vmap``; a model may override it
+        with something cheaper that gives the same numbers to its stated
+        accuracy.
+        """
+        ref = self.run(state, activation, self.zero_load(), duration_s)
+        ends = jax.vmap(lambda load: self.run(state, activation, load, duration_s))(loads)
+        return ref, ends
+
+
+class ForceSplit(enum.Enum):
+    """How the probe force F_ext is applied to the two nodes of a boundary (STIFFNESS.md 2.3).
+
+    ``EACH``: each of the dorsal and ventral node gets F_ext (total 2 F_ext),
+    the literal reading of the paper's "applied to both"; the default.
+    ``HALF``: each gets F_ext / 2 (total F_ext).
+    """
+
+    EACH = "each"
+    HALF = "half"
+
+
+class OctopusArmModel(ProbeableModel):
+    """The arm of MODEL.md as a probeable model.
+
+    Sites are the boundaries 1..N (site s is boundary s + 1): the base
+    boundary 0 is clamped and cannot be displaced. The probed point is the
+    midpoint of the boundary's ventral and dorsal nodes; its static force is
+    the mean of the two nodes' static forces (the paper, Section III). A
+    probe run is ``probe_steps`` fixed Rodas4 steps (the same step function
+    as ``simulate``), identical for every copy of a batch, so the
+    pushed-minus-unpushed differences are smooth in the force.
+
+    ``shared_jacobian`` (default True): in :meth:`run_batch` the pushed
+    copies reuse the unpushed copy's Jacobian and factorisation at every
+    step (:func:`octoarm.sim.integrators.integrate_fixed_shared`); they
+    differ from it by ~1e-7 m, so the stage matrix is off by a relative
+    O(1e-4) at most and the probe results by far less than the fit error
+    (tested against the exact per-copy runs). False runs every copy exactly.
+    """
+
+    params: ArmParams
+    probe_steps: int = eqx.field(static=True, default=8)
+    force_split: ForceSplit = eqx.field(static=True, default=ForceSplit.EACH)
+    shared_jacobian: bool = eqx.field(static=True, default=True)
+
+    @property
+    def n_sites(self) -> int:
+        return self.params.n_segments
+
+    def site_point(self, state: ArmState, site):
+        return geometry.centreline(state.positions)[site + 1]
+
+    def site_tangent(self, state: ArmState, site):
+        return geometry.boundary_tangents(state.positions)[site + 1]
+
+    def zero_load(self):
+        return jnp.zeros_like(self.params.rest_positions)
+
+    def point_load(self, site, force):
+        factor = 1.0 if self.force_split is ForceSplit.EACH else 0.5
+        node_force = factor * jnp.asarray(force)
+        load = self.zero_load()
+        return load.at[site + 1, VENTRAL].set(node_force).at[site + 1, DORSAL].set(node_force)
+
+    def static_site_force(self, state: ArmState, activation, load, site):
+        fb = force_breakdown(self.params, state.positions, state.velocities, activation, load)
+        return jnp.mean(fb.static()[site + 1], axis=0)
+
+    def run(self, state: ArmState, activation, load, duration_s):
+        schedule = ConstantActivation(activation)
+        acc = arm_acceleration_fn(self.params, schedule, load)
+        h = duration_s / self.probe_steps
+        y, _ = integrate_fixed(acc, 0.0, state.flat(), h, self.probe_steps, autonomous=True)
+        return ArmState.from_flat(y, self.params.rest_positions.shape)
+
+    def run_batch(self, state: ArmState, activation, loads, duration_s):
+        if not self.shared_jacobian:
+            return super().run_batch(state, activation, loads, duration_s)
+        schedule = ConstantActivation(activation)
+
+        def acc_of_load(load):
+            return arm_acceleration_fn(self.params, schedule, load)
+
+        h = duration_s / self.probe_steps
+        y_ref, ys = integrate_fixed_shared(acc_of_load, state.flat(), loads, h, self.probe_steps)
+        shape = self.params.rest_positions.shape
+        return ArmState.from_flat(y_ref, shape), ArmState.from_flat(ys, shape)

@@ -1,0 +1,202 @@
+"""Stiffness by perturbation: the paper's method, batched (Held et al. 2012, III; STIFFNESS.md 2).
+
+For each requested time t0 and site l:
+
+1. take the full state of the nominal run at t0;
+2. hold the activation at u(t0) and run the model for ``duration_s``
+   (dt_probe) unpushed, and 16 times pushed by a constant force of magnitude
+   ``force_n`` (F_ext) at angles k pi/8 applied at the site;
+3. at the end of the interval, dx_k = x_per,k - x_unper of the site point and
+   dF_k = F_static,per,k - F_static,unper of the static force there;
+4. fit -dF_k = K dx_k (:mod:`octoarm.stiffness.fit`).
+
+The unpushed run depends on t0 only, so one unpushed copy per time serves
+every site (the same numbers as one per site, computed once). All pushed
+copies for all times and sites run as one batch through ``jax.vmap``,
+chunked to bound memory; the compiled chunk function is reused for every
+chunk, time and site (no recompilation per probe).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+from tqdm.auto import tqdm
+
+from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
+from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
+from octoarm.stiffness.interface import ProbeableModel
+
+DEFAULT_FORCE_N = 0.01  # the paper's baseline F_ext (Section III, VI)
+DEFAULT_DURATION_S = 0.002  # dt_probe; see ProbeSettings
+DEFAULT_DIRECTIONS = 16  # angles k pi / 8, the paper's
+
+
+class ProbeSettings(eqx.Module):
+    """Settings of the perturbation probes.
+
+    * ``force_n``: F_ext, magnitude of the probe force (N), default 0.01 (the paper's);
+    * ``duration_s``: dt_probe, the probe interval (s). The paper does not
+      state it. Default 0.002 s: short against the 1 s motion (the wave
+      front moves 0.5 mm) and against the ~0.1 s viscoelastic relaxation
+      time of an active muscle (l_m / (v_max f_a'(0.8)), MODEL.md 4.2-4.3),
+      so the rest of the arm has barely moved and K is the arm's
+      configuration stiffness at t0 (on the reaching arm at 0.125 s the
+      proximal K changes by under 2 % between 1 and 3 ms);
+      ``octoarm probe-interval`` shows the dependence;
+    * ``n_directions``: number of force directions, equally spaced (16);
+    * ``chunk_size``: pushed copies per compiled batch (memory bound).
+    """
+
+    force_n: float = DEFAULT_FORCE_N
+    duration_s: float = DEFAULT_DURATION_S
+    n_directions: int = eqx.field(static=True, default=DEFAULT_DIRECTIONS)
+    chunk_size: int = eqx.field(static=True, default=512)
+
+    def __check_init__(self):
+        f, d = self.force_n, self.duration_s
+        if isinstance(f, (int, float)) and not (math.isfinite(f) and f > 0):
+            raise ValueError(f"probe force_n must be a finite number > 0, got {f!r}")
+        if isinstance(d, (int, float)) and not (math.isfinite(d) and d > 0):
+            raise ValueError(f"probe duration_s must be a finite number > 0, got {d!r}")
+        if self.n_directions < 3:
+            raise ValueError(f"probe n_directions must be >= 3, got {self.n_directions!r}")
+        if self.chunk_size < 1:
+            raise ValueError(f"probe chunk_size must be >= 1, got {self.chunk_size!r}")
+
+
+def probe_directions(n_directions: int = DEFAULT_DIRECTIONS) -> Float[Array, "D 2"]:
+    """Unit force directions at angles k 2 pi / n (k pi / 8 for n = 16)."""
+    angles = 2.0 * jnp.pi * jnp.arange(n_directions, dtype=jnp.float64) / n_directions
+    return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+
+
+class ProbeResult(eqx.Module):
+    """Raw probe data. Shapes: T times, S sites, D directions."""
+
+    dx: Float[Array, "T S D 2"]  # m, displacement of the site point, pushed - unpushed
+    dF_static: Float[Array, "T S D 2"]  # N, change of the static force at the site
+    point: Float[Array, "T S 2"]  # m, site point at t0
+    tangent: Float[Array, "T S 2"]  # local unit tangent at t0
+    forces: Float[Array, "D 2"]  # N, the applied forces
+
+
+class StiffnessField(eqx.Module):
+    """Fitted stiffness and ellipse metrics at every (time, site)."""
+
+    fit: StiffnessFit  # K (T, S, 2, 2) N/m and fit errors
+    ellipse: EllipseMetrics
+    probes: ProbeResult
+
+    @property
+    def K(self) -> Float[Array, "T S 2 2"]:
+        """Stiffness matrices (N/m)."""
+        return self.fit.K
+
+
+def _take(tree, index):
+    return jax.tree_util.tree_map(lambda a: a[index], tree)
+
+
+@eqx.filter_jit
+def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s):
+    """dx, dF, point and tangent for a chunk of times: every site and direction at each time."""
+    n_s, n_d = sites.shape[0], forces.shape[0]
+    site_flat = jnp.repeat(sites, n_d)
+    force_flat = jnp.tile(forces, (n_s, 1))
+
+    def one(state, act):
+        loads = jax.vmap(model.point_load)(site_flat, force_flat)
+        ref_end, ends = model.run_batch(state, act, loads, duration_s)
+        zero = model.zero_load()
+        x_unp = jax.vmap(lambda s: model.site_point(ref_end, s))(sites)
+        f_unp = jax.vmap(lambda s: model.static_site_force(ref_end, act, zero, s))(sites)
+        x_per = jax.vmap(model.site_point)(ends, site_flat).reshape(n_s, n_d, 2)
+        f_per = jax.vmap(lambda e, load, s: model.static_site_force(e, act, load, s))(
+            ends, loads, site_flat
+        ).reshape(n_s, n_d, 2)
+        point0 = jax.vmap(lambda s: model.site_point(state, s))(sites)
+        tangent0 = jax.vmap(lambda s: model.site_tangent(state, s))(sites)
+        return x_per - x_unp[:, None], f_per - f_unp[:, None], point0, tangent0
+
+    return jax.vmap(one)(states, activations)
+
+
+def check_sites(model: ProbeableModel, sites) -> np.ndarray:
+    """Validate site indices (integers in 0..n_sites-1); return them as an int array."""
+    sites_np = np.asarray(sites).reshape(-1)
+    if sites_np.size == 0:
+        raise ValueError("no probe sites requested")
+    if not np.issubdtype(sites_np.dtype, np.integer):
+        raise ValueError(f"probe sites must be integers, got {sites_np!r}")
+    bad = sites_np[(sites_np < 0) | (sites_np >= model.n_sites)]
+    if bad.size:
+        raise ValueError(f"probe site {int(bad[0])} does not exist: sites are 0..{model.n_sites - 1}")
+    return sites_np.astype(np.int64)
+
+
+def probe(
+    model: ProbeableModel,
+    states,
+    activations,
+    sites,
+    settings: ProbeSettings = ProbeSettings(),
+    *,
+    progress: bool = True,
+) -> ProbeResult:
+    """Run every probe for states at T times and the given sites, as batches.
+
+    ``states`` and ``activations`` are the model's pytrees with a leading
+    time axis T (e.g. ``ArmState`` of a trajectory at the probe times and the
+    activations u(t0)); ``sites`` an integer array (S,) of site indices.
+    Each compiled call runs a chunk of times with all S x D pushed copies
+    of each (``settings.chunk_size`` copies per call, at least one time).
+    """
+    sites_np = check_sites(model, sites)
+    n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
+    sites_j = jnp.asarray(sites_np)
+    forces = settings.force_n * probe_directions(settings.n_directions)
+    dur = jnp.asarray(settings.duration_s, dtype=jnp.float64)
+    per_time = sites_np.size * settings.n_directions
+    t_chunk = max(1, settings.chunk_size // per_time)
+    outs = []
+    with tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar:
+        for start in range(0, n_t, t_chunk):
+            idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
+            res = _probe_times(
+                model, _take(states, jnp.asarray(idx)), _take(activations, jnp.asarray(idx)),
+                sites_j, forces, dur,
+            )
+            m = min(t_chunk, n_t - start)
+            outs.append([np.asarray(r)[:m] for r in res])
+            bar.update(m * per_time)
+    dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
+    if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dF))):
+        raise FloatingPointError("a probe run produced non-finite values (probe unstable)")
+    return ProbeResult(
+        jnp.asarray(dx), jnp.asarray(dF), jnp.asarray(point0), jnp.asarray(tangent0), forces
+    )
+
+
+def stiffness_field(result: ProbeResult) -> StiffnessField:
+    """Fit K at every (time, site) and compute the ellipse metrics against the local tangent."""
+    fit = fit_stiffness(result.dx, result.dF_static)
+    return StiffnessField(fit, ellipse_metrics(fit.K, result.tangent), result)
+
+
+def measure_stiffness(
+    model: ProbeableModel,
+    states,
+    activations,
+    sites,
+    settings: ProbeSettings = ProbeSettings(),
+    *,
+    progress: bool = True,
+) -> StiffnessField:
+    """Probe and fit: the paper's stiffness at every (time, site)."""
+    return stiffness_field(probe(model, states, activations, sites, settings, progress=progress))
