@@ -205,8 +205,8 @@ def drag_force(params: ArmParams, pos, vel) -> Float[Array, "N+1 2 2"]:
     return geometry.scatter_corners(per_corner)
 
 
-def _pressure_solve(params: ArmParams, grads, rhs):
-    """Solve (G M^-1 G^T) p = rhs for several right-hand sides rhs (N, R), in O(N)."""
+def pressure_matrix(params: ArmParams, grads) -> tuple[Array, Array]:
+    """Diagonal (N,) and off-diagonal (N-1,) of S = G M^-1 G^T (m^2/kg)."""
     inv_m = params.inverse_mass  # (N+1, 2)
     inv_corner = jnp.stack(
         [inv_m[:-1, VENTRAL], inv_m[1:, VENTRAL], inv_m[1:, DORSAL], inv_m[:-1, DORSAL]], axis=1
@@ -216,6 +216,12 @@ def _pressure_solve(params: ArmParams, grads, rhs):
     off = inv_m[1:-1, VENTRAL] * jnp.sum(grads[:-1, 1] * grads[1:, 0], -1) + inv_m[
         1:-1, DORSAL
     ] * jnp.sum(grads[:-1, 2] * grads[1:, 3], -1)
+    return diag, off
+
+
+def _pressure_solve(params: ArmParams, grads, rhs):
+    """Solve (G M^-1 G^T) p = rhs for several right-hand sides rhs (N, R), in O(N)."""
+    diag, off = pressure_matrix(params, grads)
     return symmetric_tridiagonal_solve(diag, off, rhs)
 
 
@@ -251,6 +257,36 @@ def _g_minv(params: ArmParams, grads, f):
     return jnp.sum(grads * geometry.segment_corners(a), axis=(-1, -2))
 
 
+def unconstrained_parts(params: ArmParams, pos, vel, activation, external):
+    """Everything before the pressure solve (MODEL.md 8a steps 1-4).
+
+    Returns (muscle state, muscle elastic, muscle damping, gravity, drag nodal
+    forces, area gradients (N, 4, 2), and the (N, 4) right-hand sides of the
+    pressure system for its static, external, dynamic and Baumgarte parts).
+    """
+    n = params.n_segments
+    ms = muscle_state(params, pos, vel, activation)
+    f_elastic = _scatter_muscles(n, ms.tension_static[:, None] * ms.unit)
+    f_damping = _scatter_muscles(n, ms.tension_damping[:, None] * ms.unit)
+    f_gravity = gravity_force(params)
+    f_drag = drag_force(params, pos, vel)
+    grads = geometry.corner_area_gradients(pos)
+    gamma = geometry.area_gamma(vel)
+    rate = jnp.sum(grads * geometry.segment_corners(vel), axis=(-1, -2))
+    area_err = geometry.segment_areas(pos) - params.rest_area
+    omega = params.baumgarte_omega
+    rhs = jnp.stack(
+        [
+            -_g_minv(params, grads, f_elastic + f_gravity),
+            -_g_minv(params, grads, external),
+            gamma - _g_minv(params, grads, f_damping + f_drag),
+            -2.0 * params.baumgarte_zeta * omega * rate - omega**2 * area_err,
+        ],
+        axis=1,
+    )
+    return ms, f_elastic, f_damping, f_gravity, f_drag, grads, rhs
+
+
 def force_breakdown(
     params: ArmParams,
     pos: Float[Array, "N+1 2 2"],
@@ -265,28 +301,10 @@ def force_breakdown(
     schedules check it on concrete values); ``external`` optional nodal point
     forces (N). Vectorise over copies with ``jax.vmap``.
     """
-    n = params.n_segments
     if external is None:
         external = jnp.zeros_like(pos)
-    ms = muscle_state(params, pos, vel, activation)
-    f_elastic = _scatter_muscles(n, ms.tension_static[:, None] * ms.unit)
-    f_damping = _scatter_muscles(n, ms.tension_damping[:, None] * ms.unit)
-    f_gravity = gravity_force(params)
-    f_drag = drag_force(params, pos, vel)
-
-    grads = geometry.corner_area_gradients(pos)
-    gamma = geometry.area_gamma(vel)
-    rate = jnp.sum(grads * geometry.segment_corners(vel), axis=(-1, -2))
-    area_err = geometry.segment_areas(pos) - params.rest_area
-    omega = params.baumgarte_omega
-    rhs = jnp.stack(
-        [
-            -_g_minv(params, grads, f_elastic + f_gravity),
-            -_g_minv(params, grads, external),
-            gamma - _g_minv(params, grads, f_damping + f_drag),
-            -2.0 * params.baumgarte_zeta * omega * rate - omega**2 * area_err,
-        ],
-        axis=1,
+    ms, f_elastic, f_damping, f_gravity, f_drag, grads, rhs = unconstrained_parts(
+        params, pos, vel, activation, external
     )
     p = _pressure_solve(params, grads, rhs)
 

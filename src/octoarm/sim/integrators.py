@@ -111,10 +111,18 @@ class RosenbrockMatrix(eqx.Module):
         return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
 
 
-def rosenbrock_matrix(acc: AccelerationFn, t, y, h) -> RosenbrockMatrix:
-    """Exact Jacobian of acc at (t, y) by forward-mode AD, reduced and factorised for step h."""
+def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMatrix:
+    """Exact Jacobian of acc at (t, y), reduced and factorised for step h.
+
+    ``jac_fn(t, q, v) -> (n, 2n)`` supplies d acc / d(q, v) (e.g. the arm's
+    structured :func:`octoarm.model.jacobian.acceleration_jacobian`); by
+    default it is ``jax.jacfwd`` of ``acc``.
+    """
     n = y.shape[0] // 2
-    jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
+    if jac_fn is None:
+        jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
+    else:
+        jac = jac_fn(t, y[:n], y[n:])
     a_q, a_v = jac[:, :n], jac[:, n:]
     alpha = 1.0 / (h * GAMMA)
     lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
@@ -140,7 +148,12 @@ def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt):
 
 
 def rodas4_step(
-    acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, autonomous: bool = False
+    acc: AccelerationFn,
+    t: Array,
+    y: Float[Array, " 2n"],
+    h: Array,
+    autonomous: bool = False,
+    jac_fn=None,
 ) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
     """One Rodas4 step of size ``h`` (s) for y = (q, v), y' = (v, acc(t, q, v)).
 
@@ -154,7 +167,7 @@ def rodas4_step(
     activation held constant during a probe).
     """
     n = y.shape[0] // 2
-    matrix = rosenbrock_matrix(acc, t, y, h)
+    matrix = rosenbrock_matrix(acc, t, y, h, jac_fn)
     if autonomous:
         dfdt = jnp.zeros_like(y)
     else:
@@ -209,6 +222,7 @@ def integrate_adaptive(
     t_targets: Float[Array, " K"],
     h0: Array,
     ctrl: StepControl,
+    jac_fn=None,
 ) -> tuple[Float[Array, "K n"], Array, IntegrationStats]:
     """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
 
@@ -227,7 +241,7 @@ def integrate_adaptive(
         def body(c):
             t, y, h, n_acc, n_rej, status, worst = c
             h_try = jnp.minimum(h, t1 - t)
-            y_new, err = rodas4_step(acc, t, y, h_try)
+            y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)
@@ -275,6 +289,7 @@ def integrate_fixed(
     h: Array,
     n_steps: int,
     autonomous: bool = False,
+    jac_fn=None,
 ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
     """``n_steps`` Rodas4 steps of size ``h`` (s); returns the final state and the max error norm.
 
@@ -284,7 +299,7 @@ def integrate_fixed(
 
     def body(carry, _):
         t, y, emax = carry
-        y_new, err = rodas4_step(acc, t, y, h, autonomous)
+        y_new, err = rodas4_step(acc, t, y, h, autonomous, jac_fn)
         enorm = jnp.sqrt(jnp.mean((err / (1e-12 + jnp.abs(y_new))) ** 2))
         return (t + h, y_new, jnp.maximum(emax, enorm)), None
 
@@ -299,6 +314,7 @@ def integrate_fixed_shared(
     loads,
     h: Array,
     n_steps: int,
+    jac_fn=None,
 ) -> tuple[Float[Array, " n"], Float[Array, "B n"]]:
     """Autonomous fixed-step Rodas4 of a reference copy and B loaded copies sharing its Jacobian.
 
@@ -311,6 +327,7 @@ def integrate_fixed_shared(
     order 1e-7 m) this is a Rosenbrock step with a Jacobian that is off by
     O(perturbation); it saves B Jacobians and factorisations per step. The
     exact per-copy alternative is ``vmap`` of :func:`integrate_fixed`.
+    ``jac_fn`` is the reference's Jacobian (see :func:`rosenbrock_matrix`).
     Returns (reference final state, copies' final states).
     """
     acc_ref = acc_of_load(None)
@@ -318,7 +335,7 @@ def integrate_fixed_shared(
 
     def body(carry, _):
         y_ref, ys = carry
-        matrix = rosenbrock_matrix(acc_ref, 0.0, y_ref, h)
+        matrix = rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn)
         y_ref_new, _ = rodas4_stages(acc_ref, 0.0, y_ref, h, matrix, zero_dfdt)
 
         def copy(y, load):

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
+from octoarm.model.jacobian import acceleration_jacobian
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.integrators import (
@@ -61,6 +62,16 @@ def arm_acceleration_fn(params: ArmParams, schedule: ActivationSchedule, externa
     return acc
 
 
+def arm_jacobian_fn(params: ArmParams, schedule: ActivationSchedule, external=None):
+    """d acc / d(q, v) of the arm, (n, 2n), by the structured exact Jacobian (octoarm.model.jacobian)."""
+    shape = params.rest_positions.shape
+
+    def jac(t, q, v):
+        return acceleration_jacobian(params, q.reshape(shape), v.reshape(shape), schedule(t), external)
+
+    return jac
+
+
 def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepControl:
     """Step control with MODEL.md 8's per-state absolute tolerances (1e-9 m, 1e-7 m/s)."""
     n = params.rest_positions.size
@@ -72,7 +83,8 @@ def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepCont
 def advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl):
     """Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive)."""
     acc = arm_acceleration_fn(params, schedule, external)
-    return integrate_adaptive(acc, t0, y0, targets, h0, control)
+    jac = arm_jacobian_fn(params, schedule, external)
+    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac)
 
 
 class Trajectory(eqx.Module):

@@ -42,7 +42,7 @@ from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.integrators import integrate_fixed, integrate_fixed_shared
 from octoarm.sim.schedules import ConstantActivation
-from octoarm.sim.simulate import arm_acceleration_fn
+from octoarm.sim.simulate import arm_acceleration_fn, arm_jacobian_fn
 
 
 class ProbeableModel(eqx.Module):
@@ -152,8 +152,9 @@ class OctopusArmModel(ProbeableModel):
     def run(self, state: ArmState, activation, load, duration_s):
         schedule = ConstantActivation(activation)
         acc = arm_acceleration_fn(self.params, schedule, load)
+        jac = arm_jacobian_fn(self.params, schedule, load)
         h = duration_s / self.probe_steps
-        y, _ = integrate_fixed(acc, 0.0, state.flat(), h, self.probe_steps, autonomous=True)
+        y, _ = integrate_fixed(acc, 0.0, state.flat(), h, self.probe_steps, True, jac)
         return ArmState.from_flat(y, self.params.rest_positions.shape)
 
     def run_batch(self, state: ArmState, activation, loads, duration_s):
@@ -165,6 +166,7 @@ class OctopusArmModel(ProbeableModel):
             return arm_acceleration_fn(self.params, schedule, load)
 
         h = duration_s / self.probe_steps
-        y_ref, ys = integrate_fixed_shared(acc_of_load, state.flat(), loads, h, self.probe_steps)
+        jac = arm_jacobian_fn(self.params, schedule, None)
+        y_ref, ys = integrate_fixed_shared(acc_of_load, state.flat(), loads, h, self.probe_steps, jac)
         shape = self.params.rest_positions.shape
         return ArmState.from_flat(y_ref, shape), ArmState.from_flat(ys, shape)
