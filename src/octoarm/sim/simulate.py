@@ -134,17 +134,19 @@ def diagnostics(params: ArmParams, schedule, external, times, positions, velocit
 def _failure(status: int, t_fail: float, worst: int, params: ArmParams) -> SimulationUnstable:
     per_half = params.rest_positions.size
     boundary = (worst % per_half) // 4
-    segment = max(boundary - 1, 0) if boundary == params.n_segments else boundary
+    # a node at boundary b belongs to segments b-1 and b (only one at the base and the tip)
+    segments = [k for k in (boundary - 1, boundary) if 0 <= k < params.n_segments]
     reason = {
         STATUS_STEP_UNDERFLOW: "the step size fell below its minimum",
         STATUS_MAX_STEPS: "the step budget ran out",
         STATUS_NONFINITE: "the state became non-finite",
     }.get(status, f"status {status}")
+    names = " and ".join(str(k) for k in segments)
     return SimulationUnstable(
         f"simulation unstable at t = {t_fail:.6g} s: {reason}; the largest error is at "
-        f"boundary {boundary} (segment {segment})",
+        f"boundary {boundary} (segment{'s' if len(segments) > 1 else ''} {names})",
         t_fail,
-        segment,
+        segments[-1],
     )
 
 
@@ -186,7 +188,8 @@ def simulate(
     ys = [y0[None, :]]
     t = times[0]
     y = jnp.asarray(y0)
-    h = jnp.asarray(control.h_initial)
+    # strongly typed float64 from the start, so every chunk reuses one compilation
+    h = jnp.asarray(control.h_initial, dtype=jnp.float64)
     n_acc = n_rej = 0
     bar = tqdm(
         total=float(times[-1] - times[0]),

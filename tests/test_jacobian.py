@@ -1,0 +1,52 @@
+"""The structured exact Jacobian equals forward-mode AD of the accelerations (finite differences too)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from octoarm.model.forces import acceleration
+from octoarm.model.jacobian import acceleration_jacobian
+from octoarm.model.params import tapered_arm
+
+# Both are exact derivatives of the same function evaluated in float64; they
+# differ only by summation order, so agreement to ~1e-13 of the largest entry.
+JACOBIAN_RTOL = 1e-12
+# Central differences with step 1e-7 (m or m/s) have truncation error O(step^2)
+# relative to the curvature scale (~mm) plus rounding ~1e-16 / 1e-7.
+FD_RTOL = 1e-5
+
+
+def _random_state(params, seed):
+    rng = np.random.default_rng(seed)
+    pos = params.rest_positions + 2e-4 * rng.standard_normal(params.rest_positions.shape)
+    pos = pos.at[0].set(params.rest_positions[0])
+    vel = jnp.asarray(0.05 * rng.standard_normal(pos.shape)).at[0].set(0.0)
+    act = jnp.asarray(rng.uniform(0.0, 1.0, 3 * params.n_segments + 1))
+    ext = jnp.asarray(0.01 * rng.standard_normal(pos.shape))
+    return pos, vel, act, ext
+
+
+@pytest.mark.parametrize("n_segments", [1, 2, 3, 6])
+def test_structured_jacobian_equals_jacfwd(n_segments):
+    params = tapered_arm(n_segments, length_m=0.012 * n_segments, width_tip_m=0.008)
+    pos, vel, act, ext = _random_state(params, n_segments)
+    n = pos.size
+
+    def flat_acc(y):
+        return acceleration(params, y[:n].reshape(pos.shape), y[n:].reshape(pos.shape), act, ext).ravel()
+
+    y = jnp.concatenate([pos.ravel(), vel.ravel()])
+    dense = jax.jacfwd(flat_acc)(y)
+    structured = acceleration_jacobian(params, pos, vel, act, ext)
+    scale = float(jnp.abs(dense).max())
+    np.testing.assert_allclose(np.asarray(structured) / scale, np.asarray(dense) / scale,
+                               atol=JACOBIAN_RTOL)
+    # and both against central finite differences in a few directions
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        d = jnp.asarray(rng.standard_normal(y.shape)).at[:4].set(0.0).at[n : n + 4].set(0.0)
+        step = 1e-7
+        fd = (flat_acc(y + step * d) - flat_acc(y - step * d)) / (2 * step)
+        np.testing.assert_allclose(np.asarray(structured @ d), np.asarray(fd),
+                                   rtol=FD_RTOL, atol=FD_RTOL * float(jnp.abs(fd).max()))
