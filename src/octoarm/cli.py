@@ -1,0 +1,205 @@
+"""The octoarm command line (console script ``octoarm``).
+
+Usage::
+
+    octoarm simulate CONFIG.toml -o OUT.nc [--force] [--no-progress]
+    octoarm plot-arm OUT.nc -o DIR [--snapshots N] [--fps FPS] [--max-frames M]
+
+``simulate`` loads a configuration (:mod:`octoarm.io.config`), runs
+:func:`~octoarm.sim.simulate.simulate` with its progress bar, and writes the
+run (:mod:`octoarm.io.trajectory`) atomically as netCDF with the full
+resolved configuration and provenance (:func:`~octoarm.io.netcdf.write_dataset`).
+An existing OUT.nc written from the same resolved configuration is kept
+(DESIGN.md, "Results on disk") unless ``--force`` is given.
+
+``plot-arm`` draws a written run: PNG snapshots and a GIF of the arm, each
+segment coloured by the mean activation of its four muscles (red high, green
+low; :mod:`octoarm.plot.arm`).
+
+Subcommands are registered in one place, :data:`COMMANDS`: each is a
+:class:`Command` with a name, a help line, a function adding its arguments
+and a function running it (returning the exit status). Expected failures
+(:data:`EXPECTED_ERRORS`: a bad configuration, an activation outside [0, 1],
+an unstable run, a missing input file) print one line to stderr and exit
+with status :data:`EXIT_ERROR`, having written nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import xarray as xr
+
+from octoarm import __version__
+from octoarm.io.config import ConfigError, build_control, build_run, load_config
+from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+from octoarm.io.trajectory import (
+    activation_front,
+    dataset_segment_activation,
+    dataset_to_positions,
+    trajectory_to_dataset,
+)
+from octoarm.sim.schedules import ActivationError
+from octoarm.sim.simulate import SimulationUnstable, simulate
+
+EXIT_OK = 0
+#: Exit status of an expected failure (bad input, unstable run); argparse uses it too.
+EXIT_ERROR = 2
+#: Failures reported as one line on stderr rather than a traceback.
+EXPECTED_ERRORS = (ConfigError, ActivationError, SimulationUnstable, FileNotFoundError)
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: ``add_arguments(parser)`` declares it, ``run(args)`` returns the exit status."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+# --------------------------------------------------------------------------- simulate
+
+
+def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", type=Path, help="configuration file (TOML)")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="result file (.nc)")
+    parser.add_argument(
+        "--force", action="store_true", help="recompute even if OUTPUT holds this configuration"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _holds_config(path: Path, config: dict) -> bool:
+    """Whether ``path`` is a readable result written from exactly ``config``."""
+    if not path.is_file():
+        return False
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            return read_config(ds) == config
+    except (OSError, ValueError):
+        return False
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``octoarm simulate``: configuration -> simulation -> netCDF file."""
+    cfg = load_config(args.config)
+    config = cfg.to_dict()
+    if not args.force and _holds_config(args.output, config):
+        print(f"{args.output} already holds this configuration; --force recomputes it")
+        return EXIT_OK
+    params, state0, schedule, times = build_run(cfg)
+    traj = simulate(
+        params,
+        state0,
+        schedule,
+        times,
+        control=build_control(cfg, params),
+        progress=not args.no_progress,
+    )
+    ds = trajectory_to_dataset(
+        traj, params, config, front_arc_position=activation_front(schedule, times)
+    )
+    write_dataset(ds, args.output, config)
+    print(
+        f"wrote {args.output}: {times.size} output times, {traj.n_accepted_steps} steps "
+        f"({traj.n_rejected_steps} rejected), max area error {traj.max_area_error:.2e}, "
+        f"{traj.wall_time_s:.1f} s"
+    )
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- plot-arm
+
+
+def _add_plot_arm_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("result", type=Path, help="result file written by 'octoarm simulate'")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="folder for the images")
+    parser.add_argument("--snapshots", type=int, default=6, help="number of PNG snapshots")
+    parser.add_argument("--fps", type=int, default=20, help="GIF frames per second")
+    parser.add_argument("--max-frames", type=int, default=120, help="most GIF frames")
+    parser.add_argument("--prefix", default="arm", help="file name prefix")
+
+
+def run_plot_arm(args: argparse.Namespace) -> int:
+    """``octoarm plot-arm``: PNG snapshots and a GIF of a simulated run."""
+    # Imported here: matplotlib is only needed by this subcommand.
+    from octoarm.plot.arm import animate_arm, plot_snapshots
+
+    ds = read_dataset(args.result)
+    times = ds["time"].values
+    positions = dataset_to_positions(ds)
+    activation = dataset_segment_activation(ds)
+    written = plot_snapshots(
+        times, positions, activation, args.output, n_snapshots=args.snapshots, prefix=args.prefix
+    )
+    written.append(
+        animate_arm(
+            times,
+            positions,
+            activation,
+            args.output / f"{args.prefix}.gif",
+            fps=args.fps,
+            max_frames=args.max_frames,
+        )
+    )
+    for path in written:
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- registry and entry
+
+
+#: Every subcommand, in the order ``octoarm --help`` lists them.
+COMMANDS: tuple[Command, ...] = (
+    Command(
+        "simulate",
+        "simulate one configuration and write the run as netCDF",
+        _add_simulate_arguments,
+        run_simulate,
+    ),
+    Command(
+        "plot-arm",
+        "draw a simulated run: PNG snapshots and a GIF coloured by activation",
+        _add_plot_arm_arguments,
+        run_plot_arm,
+    ),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with one subparser per entry of :data:`COMMANDS`."""
+    parser = argparse.ArgumentParser(
+        prog="octoarm", description="Simulate a 2D octopus arm and analyse its stiffness."
+    )
+    parser.add_argument("--version", action="version", version=f"octoarm {__version__}")
+    subparsers = parser.add_subparsers(dest="command_name", required=True, metavar="COMMAND")
+    for command in COMMANDS:
+        sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(sub)
+        sub.set_defaults(command=command)
+    return parser
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split()) or type(error).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.command.run(args)
+    except EXPECTED_ERRORS as error:
+        print(f"octoarm {args.command.name}: error: {_one_line(error)}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())
