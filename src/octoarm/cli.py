@@ -50,7 +50,7 @@ EXIT_OK = 0
 #: Exit status of an expected failure (bad input, unstable run); argparse uses it too.
 EXIT_ERROR = 2
 #: Failures reported as one line on stderr rather than a traceback.
-EXPECTED_ERRORS = (ConfigError, ActivationError, SimulationUnstable, FileNotFoundError)
+EXPECTED_ERRORS = (ConfigError, ActivationError, SimulationUnstable, FileNotFoundError, ValueError)
 
 
 @dataclass(frozen=True)
@@ -153,6 +153,96 @@ def run_plot_arm(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- reaching
+
+#: The reaching study's default configuration (the same as configs/reaching.toml; a test checks it).
+REACHING_DEFAULT_CONFIG: dict = {
+    "arm": {"shape": "tapered", "n_segments": 20, "length_m": 0.24, "width_base_m": 0.015,
+            "width_tip_m": 0.001},
+    "muscle": {"law": "hill", "curves": "placeholder"},
+    "initial": {"posture": "bent", "straight_length_m": 0.024, "radius_m": 0.02,
+                "bend_angle_deg": 135.0},
+    "activation": {"kind": "wave", "a_max": 1.0, "tau_s": 0.02, "travel_time_s": 1.0},
+    "simulation": {"duration_s": 1.5, "output_dt_s": 0.005},
+}
+#: Probe-time spacing of the full study (s): 101 times over the 1.5 s reach.
+REACHING_PROBE_DT_S = 0.015
+#: --quick: probe every 0.1 s (16 times) and integrate at rtol 1e-4.
+REACHING_QUICK_PROBE_DT_S = 0.1
+REACHING_QUICK_RTOL = 1e-4
+
+
+def _add_reaching_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None,
+                        help="simulation configuration (TOML); default: configs/reaching.toml's content")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"coarse grid: probe every {REACHING_QUICK_PROBE_DT_S} s, rtol {REACHING_QUICK_RTOL}")
+    parser.add_argument("--force-n", type=float, default=None, help="probe force F_ext (N), default 0.01")
+    parser.add_argument("--probe-interval-s", type=float, default=None,
+                        help="probe interval dt_probe (s), default 0.002")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    parser.add_argument("--force", action="store_true", help="recompute even if DIR/reaching.nc is current")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def run_reaching(args: argparse.Namespace) -> int:
+    """``octoarm reaching``: the paper's Section IV-A study into DIR (netCDF, figures, summary)."""
+    import json
+
+    import numpy as np
+
+    from octoarm.experiments.reaching import ReachingSettings, reaching_summary, run_reaching as study
+    from octoarm.io.atomic import write_text_atomic
+    from octoarm.io.config import parse_config
+    from octoarm.plot import stiffness as splot
+    from octoarm.stiffness.probe import ProbeSettings
+
+    cfg = load_config(args.config) if args.config is not None else parse_config(REACHING_DEFAULT_CONFIG)
+    if args.quick:
+        cfg = parse_config({**cfg.to_dict(), "simulation": {**cfg.to_dict()["simulation"],
+                                                             "rtol": REACHING_QUICK_RTOL}})
+    params, state0, schedule, times = build_run(cfg)
+    dt = REACHING_QUICK_PROBE_DT_S if args.quick else REACHING_PROBE_DT_S
+    duration = float(times[-1] - times[0])
+    n_probe = int(round(duration / dt)) + 1
+    probe_times = tuple(np.round(times[0] + dt * np.arange(n_probe), 12))
+    probe_kw = {}
+    if args.force_n is not None:
+        probe_kw["force_n"] = args.force_n
+    if args.probe_interval_s is not None:
+        probe_kw["duration_s"] = args.probe_interval_s
+    settings = ReachingSettings(probe_times_s=probe_times, probe=ProbeSettings(**probe_kw))
+    config = {**cfg.to_dict(), "study": {
+        "name": "reaching", "quick": bool(args.quick), "probe_times_s": list(probe_times),
+        "probe_force_n": float(settings.probe.force_n),
+        "probe_duration_s": float(settings.probe.duration_s),
+        "probe_directions": int(settings.probe.n_directions),
+        "probe_steps": int(settings.probe_steps),
+    }}
+    out = Path(args.output)
+    nc = out / "reaching.nc"
+    if not args.force and _holds_config(nc, config):
+        print(f"{nc} already holds this study; --force recomputes it")
+        ds = read_dataset(nc)
+    else:
+        ds, _ = study(
+            params, state0, schedule, settings,
+            control=build_control(cfg, params),
+            front_arc_position_m=activation_front(schedule, probe_times),
+            progress=not args.no_progress,
+        )
+        write_dataset(ds, nc, config)
+    summary = reaching_summary(ds)
+    write_text_atomic(out / "reaching_summary.json", json.dumps(summary, indent=2))
+    splot.figure1(ds, out / "fig1_probe.png")
+    splot.figure2(ds, out / "fig2_ellipses.png")
+    splot.figure3(ds, out / "fig3_size_shape_orientation.png")
+    splot.animate_ellipses(ds, out / "reaching_ellipses.gif")
+    print(f"wrote {nc}, reaching_summary.json, fig1_probe.png, fig2_ellipses.png, "
+          f"fig3_size_shape_orientation.png, reaching_ellipses.gif into {out}")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
@@ -169,6 +259,12 @@ COMMANDS: tuple[Command, ...] = (
         "draw a simulated run: PNG snapshots and a GIF coloured by activation",
         _add_plot_arm_arguments,
         run_plot_arm,
+    ),
+    Command(
+        "reaching",
+        "the paper's reaching study: stiffness ellipses at every site and time (Figs. 1-3)",
+        _add_reaching_arguments,
+        run_reaching,
     ),
 )
 

@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 
 from octoarm.model import geometry
-from octoarm.model.layout import dorsal_slice, transverse_slice, ventral_slice
+from octoarm.io.trajectory import segment_activation
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
@@ -40,9 +40,10 @@ ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean acti
 class ReachingSettings:
     """Settings of the reaching study.
 
-    ``probe_times_s``: the times t0 to probe (s); default 101 times
-    0, 0.015, ..., 1.5 s. ``probe``: the probe force, interval and
-    directions. ``probe_steps``: fixed Rodas4 steps per probe interval.
+    ``probe_times_s``: the times t0 to probe (s), also the saved times of
+    the simulation; default 101 times 0, 0.015, ..., 1.5 s. ``probe``: the
+    probe force, interval and directions. ``probe_steps``: fixed Rodas4
+    steps per probe interval.
     """
 
     probe_times_s: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.5, 101), 10))
@@ -57,17 +58,9 @@ class ReachingSettings:
             raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
 
 
-def segment_activation(params: ArmParams, activations) -> np.ndarray:
-    """Mean activation of each segment's four muscles (two longitudinal, two transverse): (..., N)."""
-    a = np.asarray(activations)
-    n = params.n_segments
-    trans = a[..., transverse_slice(n)]
-    return 0.25 * (a[..., ventral_slice(n)] + a[..., dorsal_slice(n)] + trans[..., :-1] + trans[..., 1:])
-
-
 def site_activation(params: ArmParams, activations) -> np.ndarray:
     """Mean activation around each site (boundaries 1..N): (..., N)."""
-    seg = segment_activation(params, activations)
+    seg = segment_activation(activations, params.n_segments)
     nxt = np.concatenate([seg[..., 1:], seg[..., -1:]], axis=-1)
     return 0.5 * (seg + nxt)
 
@@ -148,25 +141,28 @@ def run_reaching(
     schedule,
     settings: ReachingSettings = ReachingSettings(),
     *,
-    wave_speed_m_s: float | None = None,
+    control=None,
+    front_arc_position_m=None,
     progress: bool = True,
 ) -> tuple[xr.Dataset, Trajectory]:
     """Simulate the reach, probe every site at the probe times, and return the study Dataset.
 
-    ``wave_speed_m_s`` (for bend detection: the region nearest the wave
-    front, MODEL.md 10) defaults to L / 1 s.
+    ``control``: the simulation's step control (default rtol 1e-6).
+    ``front_arc_position_m``: the activation front's arc position (m) at each
+    probe time, for bend detection (the bend region nearest the front,
+    MODEL.md 10); None takes the most proximal bend region.
     """
     times = np.asarray(settings.probe_times_s, dtype=np.float64)
-    traj = simulate(params, state0, schedule, times, progress=progress)
+    traj = simulate(params, state0, schedule, times, control=control, progress=progress)
     model = OctopusArmModel(params, probe_steps=settings.probe_steps)
     sites = np.arange(model.n_sites)
     field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
     ds = stiffness_dataset(params, field, times, sites)
 
-    rest_arc = np.asarray(params.rest_arc_positions)
-    v_w = wave_speed_m_s if wave_speed_m_s is not None else float(rest_arc[-1]) / 1.0
-    front = jnp.asarray(v_w * (times - times[0]))
-    bend = detect_bend(traj.positions, front_arc_position=front, rest_arc_positions=params.rest_arc_positions)
+    front = None if front_arc_position_m is None else jnp.asarray(front_arc_position_m)
+    bend = detect_bend(
+        traj.positions, front_arc_position=front, rest_arc_positions=params.rest_arc_positions
+    )
     has = np.asarray(bend.has_bend)
     bend_site = np.where(has, np.asarray(bend.boundary) - 1, -1)
     ds["bend_site"] = ("time", bend_site.astype(np.int64), {"long_name": "site of the bend point, -1 if none"})
@@ -175,7 +171,9 @@ def run_reaching(
     ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "deg"})
     ds["positions"] = (("time", "boundary", "side", "component"), np.asarray(traj.positions), {"units": "m"})
     ds["activations"] = (("time", "muscle"), np.asarray(traj.activations), {"units": "1"})
-    ds["segment_activation"] = (("time", "segment"), segment_activation(params, traj.activations), {"units": "1"})
+    ds["segment_activation"] = (
+        ("time", "segment"), segment_activation(traj.activations, params.n_segments), {"units": "1"}
+    )
     ds["site_activation"] = (("time", "site"), site_activation(params, traj.activations), {"units": "1"})
     ds["area_relative_error"] = (("time", "segment"), np.asarray(traj.area_relative_error), {"units": "1"})
     ds = ds.assign_coords(side=["ventral", "dorsal"])

@@ -198,10 +198,10 @@ class TabulatedCurvesConfig(eqx.Module):
 class HillMuscleConfig(eqx.Module):
     """``[muscle] law = "hill"`` (MODEL.md 4.2-4.5, 4.7); ``curves`` None is the placeholder."""
 
-    sigma_max: float = _HILL.sigma_max
-    v_max_per_lm: float = _HILL.v_max_per_lm
-    fv_smoothing: float = _HILL.fv_smoothing
-    c_visc: float = _HILL.c_visc
+    sigma_max: float = float(_HILL.sigma_max)
+    v_max_per_lm: float = float(_HILL.v_max_per_lm)
+    fv_smoothing: float = float(_HILL.fv_smoothing)
+    c_visc: float = float(_HILL.c_visc)
     velocity_dependent: bool = _HILL.velocity_dependent
     curves: TabulatedCurvesConfig | None = None
 
@@ -212,10 +212,10 @@ class HillMuscleConfig(eqx.Module):
 class LinearMuscleConfig(eqx.Module):
     """``[muscle] law = "linear"`` (MODEL.md 4.6)."""
 
-    active_modulus: float = _LINEAR.active_modulus
-    passive_modulus: float = _LINEAR.passive_modulus
-    damping_coefficient: float = _LINEAR.damping_coefficient
-    zero_force_fraction: float = _LINEAR.zero_force_fraction
+    active_modulus: float = float(_LINEAR.active_modulus)
+    passive_modulus: float = float(_LINEAR.passive_modulus)
+    damping_coefficient: float = float(_LINEAR.damping_coefficient)
+    zero_force_fraction: float = float(_LINEAR.zero_force_fraction)
 
     POSITIVE: ClassVar[tuple[str, ...]] = ()
     NONNEGATIVE: ClassVar[tuple[str, ...]] = (

@@ -44,6 +44,11 @@ FV_UPPER_KINK = 0.8  # v* at which the lengthening plateau starts
 FV_PLATEAU = 1.8  # f_v on the lengthening plateau
 
 
+def _as_f64(value) -> Array:
+    """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
+    return jnp.asarray(value, dtype=jnp.float64)
+
+
 def force_velocity(vstar: Float[Array, "..."], smoothing: float | Array) -> Float[Array, "..."]:
     """Force-velocity factor f_v(v*) of MODEL.md 4.3, C^1-smoothed (dimensionless).
 
@@ -93,8 +98,8 @@ class PlaceholderCurves(ForceLengthCurves):
     (f_p(1.6) = 1).
     """
 
-    active_half_width: float = 0.6
-    passive_shape: float = 4.0
+    active_half_width: Array = eqx.field(converter=_as_f64, default=0.6)
+    passive_shape: Array = eqx.field(converter=_as_f64, default=4.0)
 
     def active(self, lam):
         return jnp.maximum(0.0, 1.0 - ((lam - 1.0) / self.active_half_width) ** 2)
@@ -223,10 +228,10 @@ class HillMuscleLaw(MuscleLaw):
     A sigma_max a f_a (f_v - 1) + c_visc sigma_max A v*.
     """
 
-    sigma_max: float = 8e4
-    v_max_per_lm: float = 10.0
-    fv_smoothing: float = 0.02
-    c_visc: float = 0.0
+    sigma_max: Array = eqx.field(converter=_as_f64, default=8e4)
+    v_max_per_lm: Array = eqx.field(converter=_as_f64, default=10.0)
+    fv_smoothing: Array = eqx.field(converter=_as_f64, default=0.02)
+    c_visc: Array = eqx.field(converter=_as_f64, default=0.0)
     curves: ForceLengthCurves = PlaceholderCurves()
     velocity_dependent: bool = eqx.field(static=True, default=True)
 
@@ -258,10 +263,10 @@ class LinearMuscleLaw(MuscleLaw):
     the clipped elastic term and the damping part the remainder.
     """
 
-    active_modulus: float = 1.32e5
-    passive_modulus: float = 2e3
-    damping_coefficient: float = 9.0
-    zero_force_fraction: float = 0.8
+    active_modulus: Array = eqx.field(converter=_as_f64, default=1.32e5)
+    passive_modulus: Array = eqx.field(converter=_as_f64, default=2e3)
+    damping_coefficient: Array = eqx.field(converter=_as_f64, default=9.0)
+    zero_force_fraction: Array = eqx.field(converter=_as_f64, default=0.8)
 
     def tension(self, length, velocity, activation, area, optimal_length, rest_length):
         scale = area / rest_length

@@ -70,6 +70,11 @@ class StaticPressureLoad(enum.Enum):
     WITH_EXTERNAL = "with_external"
 
 
+def _as_f64(value) -> Array:
+    """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
+    return jnp.asarray(value, dtype=jnp.float64)
+
+
 class ArmParams(eqx.Module):
     """Everything constant during one run of the arm (SI units).
 
@@ -87,13 +92,13 @@ class ArmParams(eqx.Module):
     muscle_rest_length: Float[Array, " M"]  # m
     muscle_optimal_length: Float[Array, " M"]  # m
     muscle_law: MuscleLaw
-    rho_arm: float  # kg/m^3
-    rho_sea: float  # kg/m^3
-    gravity: float  # m/s^2 (0 switches gravity and buoyancy off)
-    c_tan: float  # tangential drag coefficient (0 switches it off)
-    c_per: float  # perpendicular drag coefficient
-    baumgarte_zeta: float
-    baumgarte_omega: float  # rad/s
+    rho_arm: Array = eqx.field(converter=_as_f64)  # kg/m^3
+    rho_sea: Array = eqx.field(converter=_as_f64)  # kg/m^3
+    gravity: Array = eqx.field(converter=_as_f64)  # m/s^2 (0 switches gravity and buoyancy off)
+    c_tan: Array = eqx.field(converter=_as_f64)  # tangential drag coefficient (0 switches it off)
+    c_per: Array = eqx.field(converter=_as_f64)  # perpendicular drag coefficient
+    baumgarte_zeta: Array = eqx.field(converter=_as_f64)
+    baumgarte_omega: Array = eqx.field(converter=_as_f64)  # rad/s
     drag_area: DragArea = eqx.field(static=True)
     drag_velocity: DragVelocity = eqx.field(static=True)
     static_pressure_load: StaticPressureLoad = eqx.field(static=True)

@@ -232,14 +232,14 @@ def integrate_adaptive(
     """
 
     def to_target(carry, t1):
-        t, y, h, n_acc, n_rej, status, worst = carry
+        t, y, h, n_acc, n_rej, status, worst, rej = carry
 
         def cond(c):
-            t, y, h, n_acc, n_rej, status, worst = c
+            t, y, h, n_acc, n_rej, status, worst, rej = c
             return (t < t1) & (status == STATUS_OK)
 
         def body(c):
-            t, y, h, n_acc, n_rej, status, worst = c
+            t, y, h, n_acc, n_rej, status, worst, rej = c
             h_try = jnp.minimum(h, t1 - t)
             y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
@@ -251,6 +251,8 @@ def integrate_adaptive(
                          ctrl.fac_min, ctrl.fac_max),
                 ctrl.fac_min,
             )
+            # no step growth right after a rejection (Hairer & Wanner IV.8): fewer repeated rejections
+            fac = jnp.where(rej, jnp.minimum(fac, 1.0), fac)
             h_next = jnp.minimum(h_try * fac, ctrl.h_max)
             # After landing on a target with a truncated step, keep the larger proposal.
             h_next = jnp.where(accept & (h_try < h), jnp.maximum(h_next, h), h_next)
@@ -261,9 +263,9 @@ def integrate_adaptive(
             worst_new = jnp.argmax(jnp.where(jnp.isfinite(ratio), jnp.abs(ratio), jnp.inf))
             status = jnp.where(h_next < ctrl.h_min, STATUS_STEP_UNDERFLOW, status)
             status = jnp.where(n_acc + n_rej >= ctrl.max_steps, STATUS_MAX_STEPS, status)
-            return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype))
+            return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype), ~accept)
 
-        carry = jax.lax.while_loop(cond, body, (t, y, h, n_acc, n_rej, status, worst))
+        carry = jax.lax.while_loop(cond, body, (t, y, h, n_acc, n_rej, status, worst, rej))
         return carry, carry[1]
 
     zero = jnp.zeros((), dtype=jnp.int64)
@@ -275,9 +277,10 @@ def integrate_adaptive(
         zero,
         zero,
         zero,
+        jnp.zeros((), dtype=bool),
     )
     carry, ys = jax.lax.scan(to_target, init, t_targets)
-    t, y, h, n_acc, n_rej, status, worst = carry
+    t, y, h, n_acc, n_rej, status, worst, _ = carry
     status = jnp.where((status == STATUS_OK) & ~jnp.all(jnp.isfinite(ys)), STATUS_NONFINITE, status)
     return ys, h, IntegrationStats(n_acc, n_rej, status, t, worst)
 

@@ -1,0 +1,72 @@
+"""The reaching study end to end on a tiny arm, and its default configuration."""
+
+import json
+import pathlib
+
+import numpy as np
+import xarray as xr
+
+from octoarm.cli import REACHING_DEFAULT_CONFIG, main
+from octoarm.io.config import load_config, parse_config
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+TINY = """
+[arm]
+shape = "tapered"
+n_segments = 3
+length_m = 0.036
+width_base_m = 0.012
+width_tip_m = 0.008
+[initial]
+posture = "bent"
+straight_length_m = 0.012
+radius_m = 0.02
+bend_angle_deg = 30.0
+[activation]
+kind = "wave"
+travel_time_s = 0.2
+[simulation]
+duration_s = 0.2
+output_dt_s = 0.1
+"""
+
+
+def test_default_reaching_config_is_configs_reaching_toml():
+    shipped = load_config(ROOT / "configs" / "reaching.toml").to_dict()
+    assert parse_config(REACHING_DEFAULT_CONFIG).to_dict() == shipped
+
+
+def test_reaching_cli_writes_every_output(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    out = tmp_path / "study"
+    assert main(["reaching", "--quick", "--config", str(cfg), "-o", str(out), "--no-progress"]) == 0
+    for name in ("reaching.nc", "reaching_summary.json", "fig1_probe.png", "fig2_ellipses.png",
+                 "fig3_size_shape_orientation.png", "reaching_ellipses.gif"):
+        assert (out / name).stat().st_size > 0, name
+    ds = xr.open_dataset(out / "reaching.nc", engine="h5netcdf")
+    assert ds.sizes["time"] == 3 and ds.sizes["site"] == 3
+    for var in ("K", "size", "shape", "orientation", "delta_orientation", "tangential_stiffness",
+                "perpendicular_stiffness", "eig_error_major", "eig_error_minor", "bend_site"):
+        assert np.all(np.isfinite(ds[var].values)), var
+    assert ds["K"].attrs["units"] == "N/m"
+    np.testing.assert_allclose(ds["site_arc_position"].values, [0.012, 0.024, 0.036])
+    assert "probe_force_n" in ds.attrs and "config_toml" in ds.attrs
+    ds.close()
+    summary = json.loads((out / "reaching_summary.json").read_text())
+    assert summary["n_times"] == 3 and summary["n_sites"] == 3
+    # a second run with the same configuration reuses the file
+    mtime = (out / "reaching.nc").stat().st_mtime_ns
+    assert main(["reaching", "--quick", "--config", str(cfg), "-o", str(out), "--no-progress"]) == 0
+    assert (out / "reaching.nc").stat().st_mtime_ns == mtime
+
+
+def test_reaching_cli_rejects_bad_probe_force(tmp_path, capsys):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    code = main(["reaching", "--quick", "--config", str(cfg), "-o", str(tmp_path / "x"),
+                 "--force-n", "-1", "--no-progress"])
+    assert code == 2
+    assert "force_n" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "reaching.nc").exists()
