@@ -5,6 +5,7 @@ against a derivation: a closed-form stiffness, a symmetry of the physics, or
 a convergence rate.
 """
 
+import dataclasses
 import importlib.util
 import pathlib
 import sys
@@ -14,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from octoarm.model.params import tapered_arm
+from octoarm.model.params import StaticPressureLoad, tapered_arm
 from octoarm.model.posture import ArmState, BentPosture, bent_state
 from octoarm.sim.schedules import ConstantActivation
 from octoarm.sim.simulate import simulate
@@ -163,38 +164,77 @@ def test_stiffness_converges_as_force_shrinks(small_arm):
     assert np.all(np.abs(order - 2.0) < 0.3), (k, order)
 
 
-def test_stiffness_converges_as_interval_shrinks(small_arm):
-    """K(dt_probe) approaches its dt -> 0 (instantaneous) limit at first order in dt."""
+def test_stiffness_against_probe_interval(small_arm):
+    """How K depends on dt_probe with the configuration-only static force.
+
+    Numerically the probe runs are converged (8 and 32 fixed steps agree).
+    Physically, the perpendicular stiffness stays within a few percent over
+    2 ms to 0.25 ms (site 1 of this arm: 603, 612, 598, 584 N/m), while the
+    tangential stiffness keeps rising (277, 325, 383, 453 N/m): a tangential
+    push drags a spreading pattern of width changes through the area
+    constraint whose viscous relaxation times span decades, so there is no
+    plateau in the millisecond range. ``octoarm probe-interval`` (issue 5)
+    maps this; here we assert both behaviours so a change in either shows.
+    """
     params, state, act = small_arm
-    durations = [0.004, 0.002, 0.001, 0.0005]
+    params = dataclasses.replace(params, static_pressure_load=StaticPressureLoad.CONFIGURATION_ONLY)
+    durations = [0.002, 0.001, 0.0005, 0.00025]
+    tan, perp = [], []
+    for d in durations:
+        el = _field(params, state, act, ProbeSettings(duration_s=d), sites=[1]).ellipse
+        tan.append(float(el.tangential_stiffness[0, 0]))
+        perp.append(float(el.perpendicular_stiffness[0, 0]))
+    fine = _field(params, state, act, ProbeSettings(duration_s=durations[-1]), sites=[1],
+                  probe_steps=32).ellipse
+    np.testing.assert_allclose(float(fine.tangential_stiffness[0, 0]), tan[-1], rtol=1e-4)
+    assert (max(perp) - min(perp)) / np.mean(perp) < 0.05, perp  # measured spread 4.6 %
+    assert np.all(np.diff(tan) > 0) and tan[-1] > 1.3 * tan[0], tan
+
+
+def test_with_external_tangential_stiffness_scales_as_inverse_interval(small_arm):
+    """With the pressure's response to the probe force counted as static (the default), dF keeps
+    a displacement-free part -G^T S^-1 G M^-1 F_ext while dx -> 0 between linearly (overdamped)
+    and quadratically (inertial) in dt, so the tangential estimate diverges as dt^-p with
+    1 <= p <= 2: halving dt multiplies K by 2 to 4 (measured here: 2.93, p = 1.55)."""
+    params, state, act = small_arm
+    assert params.static_pressure_load is StaticPressureLoad.WITH_EXTERNAL
+    durations = [0.001, 0.0005, 0.00025]
     k = np.array([
         np.asarray(_field(params, state, act, ProbeSettings(duration_s=d), sites=[1]).ellipse
                    .tangential_stiffness)[0, 0]
         for d in durations
     ])
-    diffs = np.abs(np.diff(k))
-    order = np.log2(diffs[:-1] / diffs[1:])
-    assert np.all(order > 0.7), (k, order)
+    ratios = k[1:] / k[:-1]
+    assert np.all((ratios > 2.0) & (ratios < 4.0)), ratios
 
 
-def test_probe_on_muscle_scale(small_arm, base_field):
-    """Scaling every muscle force by c (sigma_max) scales K by c, up to inertia.
+def test_scaling_muscle_forces_scales_stiffness(small_arm):
+    """Scaling every muscle force by c scales K by c.
 
-    With gravity off, scaling muscle forces (and with them the f_v damping
-    and the pressure) by c makes the overdamped probe response dx scale by
-    1/c at an unchanged dF, so K scales by c; the node inertia (time scale
-    sqrt(m / k) ~ 0.1 ms against the 2 ms probe) breaks this at the percent
-    level, which the tolerance allows.
+    With drag and gravity off, multiplying sigma_max (muscle elastic forces,
+    their f_v damping and so the pressures) by c and the node masses by c
+    multiplies every term of M qdd = f + G^T p by c, so the unpushed motion
+    is unchanged and the response to the unscaled probe force is the base
+    response divided by c: dx -> dx / c at the same dF_static (to first order
+    in F_ext), hence K -> c K. Scaling the forces alone would also change the
+    inertial part of the probe response, which at dt_probe = 2 ms is not
+    negligible (measured: ratios 1.2-2.0 along the arm).
     """
     params, state, act = small_arm
+    params = eqx.tree_at(lambda p: (p.c_tan, p.c_per), params, (0.0, 0.0))
     c = 2.0
     law = params.muscle_law
-    scaled = eqx.tree_at(lambda p: p.muscle_law, params, eqx.tree_at(lambda m: m.sigma_max, law,
-                                                                      c * law.sigma_max))
-    field = _field(scaled, state, act)
-    ratio = np.asarray(field.ellipse.tangential_stiffness) / np.asarray(
-        base_field.ellipse.tangential_stiffness)
-    np.testing.assert_allclose(ratio, c, rtol=0.05)
+    scaled = eqx.tree_at(
+        lambda p: (p.muscle_law, p.node_mass),
+        params,
+        (eqx.tree_at(lambda m: m.sigma_max, law, c * law.sigma_max), c * params.node_mass),
+    )
+    base = _field(params, state, act).ellipse
+    field = _field(scaled, state, act).ellipse
+    for name in ("tangential_stiffness", "perpendicular_stiffness", "eig_major"):
+        ratio = np.asarray(getattr(field, name)) / np.asarray(getattr(base, name))
+        # exact up to the O(F_ext) nonlinearity of the probe response (see the F test: ~1e-4)
+        np.testing.assert_allclose(ratio, c, rtol=1e-3, err_msg=name)
 
 
 def test_bad_probe_settings_raise(small_arm):

@@ -18,7 +18,7 @@ import xarray as xr
 
 from octoarm.model import geometry
 from octoarm.io.trajectory import segment_activation
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, StaticPressureLoad
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
 from octoarm.stiffness.bendpoint import detect_bend
@@ -32,6 +32,9 @@ PAPER_REACHING = {
     "eig_error_major_bend_pct": 4.2,
     "eig_error_minor_bend_pct": 150.0,
 }
+
+ALT_VARIABLES = ("K", "size", "shape", "delta_orientation", "tangential_stiffness",
+                 "perpendicular_stiffness", "eig_error_major", "eig_error_minor")
 
 ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this
 
@@ -158,6 +161,18 @@ def run_reaching(
     sites = np.arange(model.n_sites)
     field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
     ds = stiffness_dataset(params, field, times, sites)
+    # The same probe runs under the other definition of the static pressure
+    # (StaticPressureLoad): the dynamics do not depend on it, only dF_static does.
+    alt_load = next(v for v in StaticPressureLoad if v is not params.static_pressure_load)
+    alt_params = dataclasses.replace(params, static_pressure_load=alt_load)
+    alt_model = OctopusArmModel(alt_params, probe_steps=settings.probe_steps)
+    alt = stiffness_dataset(
+        params, probe_trajectory(alt_model, traj, times, sites, settings.probe, progress=progress),
+        times, sites,
+    )
+    for name in ALT_VARIABLES:
+        ds[f"{name}_alt"] = alt[name]
+        ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
 
     front = None if front_arc_position_m is None else jnp.asarray(front_arc_position_m)
     bend = detect_bend(
@@ -184,6 +199,7 @@ def run_reaching(
         probe_steps=int(settings.probe_steps),
         probe_force_split=model.force_split.value,
         static_pressure_load=params.static_pressure_load.value,
+        static_pressure_load_alt=alt_load.value,
         simulation_accepted_steps=int(traj.n_accepted_steps),
         simulation_rejected_steps=int(traj.n_rejected_steps),
         max_area_error=float(traj.max_area_error),
@@ -283,7 +299,24 @@ def reaching_summary(ds: xr.Dataset) -> dict:
         },
         "n_times": int(n_t),
         "n_sites": int(n_s),
+        "static_pressure_load": ds.attrs.get("static_pressure_load"),
     }
+    if "delta_orientation_alt" in ds:
+        d_alt = ds["delta_orientation_alt"].values
+        end_tan = ds["tangential_stiffness_alt"].values[-1]
+        end_perp = ds["perpendicular_stiffness_alt"].values[-1]
+        summary["alternative_static_pressure_load"] = {
+            "static_pressure_load": ds.attrs.get("static_pressure_load_alt"),
+            "median_abs_delta_orientation_away_deg": _nanmedian(np.abs(d_alt[away])),
+            "median_abs_delta_orientation_at_bend_deg": _nanmedian(np.abs(d_alt[at_bend])),
+            "median_outward_delta_orientation_at_bend_deg": _nanmedian((-turn_sign * d_alt)[at_bend]),
+            "fraction_of_sites_tangential_above_perpendicular_at_end": float(np.mean(end_tan > end_perp)),
+            "fit_errors_pct_away_p90_major": float(np.percentile(100 * ds["eig_error_major_alt"].values[away], 90)) if away.any() else None,
+            "fit_errors_pct_away_p90_minor": float(np.percentile(100 * ds["eig_error_minor_alt"].values[away], 90)) if away.any() else None,
+        }
+    summary["fraction_of_sites_tangential_above_perpendicular_at_end"] = float(
+        np.mean(ds["tangential_stiffness"].values[-1] > ds["perpendicular_stiffness"].values[-1])
+    )
     return _finite_json(summary)
 
 

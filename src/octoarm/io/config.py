@@ -21,7 +21,7 @@ Schema (defaults in brackets; MODEL.md section in parentheses)::
                    drag_area = "side" | "projected+surface" ["side"],
                    drag_velocity = "centroid" | "node" ["centroid"],
                    static_pressure_load = "configuration_only" | "with_external"
-                   [build_arm's default: "configuration_only", STIFFNESS.md 1], clamp_base [true]
+                   [build_arm's default: "with_external", STIFFNESS.md 1], clamp_base [true]
     [muscle]       law = "hill" | "linear" ["hill"] (4.2-4.7)
       hill:        sigma_max [8e4], v_max_per_lm [10], fv_smoothing [0.02],
                    c_visc [0], velocity_dependent [true],

@@ -67,7 +67,7 @@ class ForceBreakdown(eqx.Module):
     p_dynamic: Float[Array, " N"]
     p_baumgarte: Float[Array, " N"]
     muscles: MuscleState
-    static_includes_external_pressure: bool = eqx.field(static=True, default=False)
+    static_includes_external_pressure: bool = eqx.field(static=True, default=True)
 
     def total(self) -> Float[Array, "N+1 2 2"]:
         """Sum of every contribution (N): what accelerates the nodes."""

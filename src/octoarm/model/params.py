@@ -52,22 +52,26 @@ class DragVelocity(enum.Enum):
 class StaticPressureLoad(enum.Enum):
     """Which loads the static pressure responds to (STIFFNESS.md 1, MODEL.md 5.4).
 
-    ``CONFIGURATION_ONLY`` (default): the static pressure is the multiplier
-    of the muscle elastic forces and gravity alone, so the static force is a
-    function of configuration and activation only, and K = -dF_static/dx is
-    a property of the arm. ``WITH_EXTERNAL``: the multiplier's response to
-    the external (probe) force counts as static too, as MODEL.md 5.4 lists
-    it; in a static equilibrium this is the actual pressure. Measured on the
-    reaching arm at t = 0.125 s, that response enters dF_static without any
-    displacement, so the perturbation estimate grows as 1/dt_probe (base
-    site: 2.4e5 N/m at 1 ms, 8.1e4 N/m at 3 ms) instead of converging
-    (CONFIGURATION_ONLY: 1744 and 1716 N/m): it is not a stiffness, hence the
-    default. The pressure's response to the external force is reported
-    apart in either case (``ForceBreakdown.pressure_external``).
+    ``WITH_EXTERNAL`` (default): the static pressure is the multiplier with
+    every velocity term set to zero, computed from all the static loads,
+    the probe force included, as MODEL.md 5.4 lists f_static and as
+    STIFFNESS.md 1 defines it ("the pressure computed with all velocity
+    terms set to zero"): the paper's method as specified. In a static
+    equilibrium this is the actual pressure. Its response to the probe
+    force enters dF_static without any displacement, so the estimate scales
+    roughly as 1/dt_probe (reaching arm at t = 0.125 s, base site:
+    2.4e5 N/m at dt_probe = 1 ms, 8.1e4 N/m at 3 ms).
+    ``CONFIGURATION_ONLY``: the multiplier of the muscle elastic forces and
+    gravity alone, so the static force is a function of configuration and
+    activation only and the estimate converges as dt_probe shrinks (same
+    site: 1744 and 1716 N/m). The reaching study reports both; they give
+    differently oriented ellipses (see its summary).
+    The pressure's response to the external force is always reported apart
+    (``ForceBreakdown.pressure_external``).
     """
 
-    CONFIGURATION_ONLY = "configuration_only"
     WITH_EXTERNAL = "with_external"
+    CONFIGURATION_ONLY = "configuration_only"
 
 
 def _as_f64(value) -> Array:
@@ -155,7 +159,7 @@ def build_arm(
     baumgarte_omega: float = 200.0,
     drag_area: DragArea = DragArea.SIDE,
     drag_velocity: DragVelocity = DragVelocity.CENTROID,
-    static_pressure_load: StaticPressureLoad = StaticPressureLoad.CONFIGURATION_ONLY,
+    static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
     clamp_base: bool = True,
 ) -> ArmParams:
     """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
