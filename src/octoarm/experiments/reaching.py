@@ -51,7 +51,7 @@ class ReachingSettings:
 
     probe_times_s: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.5, 101), 10))
     probe: ProbeSettings = ProbeSettings()
-    probe_steps: int = 8
+    probe_steps: int = 16
 
     def __post_init__(self):
         t = np.asarray(self.probe_times_s, dtype=np.float64)
@@ -185,6 +185,9 @@ def run_reaching(
                                {"units": "m", "long_name": "rest arc position of the bend, -1 if none"})
     ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "deg"})
     ds["positions"] = (("time", "boundary", "side", "component"), np.asarray(traj.positions), {"units": "m"})
+    ds["velocities"] = (
+        ("time", "boundary", "side", "component"), np.asarray(traj.velocities), {"units": "m/s"}
+    )
     ds["activations"] = (("time", "muscle"), np.asarray(traj.activations), {"units": "1"})
     ds["segment_activation"] = (
         ("time", "segment"), segment_activation(traj.activations, params.n_segments), {"units": "1"}

@@ -109,7 +109,9 @@ class OctopusArmModel(ProbeableModel):
     boundary 0 is clamped and cannot be displaced. The probed point is the
     midpoint of the boundary's ventral and dorsal nodes; its static force is
     the mean of the two nodes' static forces (the paper, Section III). A
-    probe run is ``probe_steps`` fixed Rodas4 steps (the same step function
+    probe run is ``probe_steps`` fixed Rodas4 steps (default 16: 0.125 ms steps
+    for the 2 ms default interval; 8 steps let the fast-moving thin tip go
+    unstable at t = 0.405-0.435 s of the default reach) (the same step function
     as ``simulate``), identical for every copy of a batch, so the
     pushed-minus-unpushed differences are smooth in the force.
 
@@ -122,7 +124,7 @@ class OctopusArmModel(ProbeableModel):
     """
 
     params: ArmParams
-    probe_steps: int = eqx.field(static=True, default=8)
+    probe_steps: int = eqx.field(static=True, default=16)
     force_split: ForceSplit = eqx.field(static=True, default=ForceSplit.EACH)
     shared_jacobian: bool = eqx.field(static=True, default=True)
 

@@ -70,6 +70,15 @@ class ProbeSettings(eqx.Module):
             raise ValueError(f"probe chunk_size must be >= 1, got {self.chunk_size!r}")
 
 
+class ProbeUnstable(FloatingPointError):
+    """A probe run produced non-finite values; names the time index and the site."""
+
+    def __init__(self, message: str, time_index: int, site: int):
+        super().__init__(message)
+        self.time_index = time_index
+        self.site = site
+
+
 def probe_directions(n_directions: int = DEFAULT_DIRECTIONS) -> Float[Array, "D 2"]:
     """Unit force directions at angles k 2 pi / n (k pi / 8 for n = 16)."""
     angles = 2.0 * jnp.pi * jnp.arange(n_directions, dtype=jnp.float64) / n_directions
@@ -176,8 +185,15 @@ def probe(
             outs.append([np.asarray(r)[:m] for r in res])
             bar.update(m * per_time)
     dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
-    if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dF))):
-        raise FloatingPointError("a probe run produced non-finite values (probe unstable)")
+    bad = ~(np.isfinite(dx).all(axis=-1) & np.isfinite(dF).all(axis=-1))
+    if bad.any():
+        ti, si, di = (int(v) for v in np.argwhere(bad)[0])
+        raise ProbeUnstable(
+            f"{int(bad.sum())} probe runs went unstable (non-finite), the first at time index "
+            f"{ti}, site {int(sites_np[si])}, direction {di}; use more probe steps "
+            f"(OctopusArmModel.probe_steps) or a shorter or gentler probe",
+            time_index=ti, site=int(sites_np[si]),
+        )
     return ProbeResult(
         jnp.asarray(dx), jnp.asarray(dF), jnp.asarray(point0), jnp.asarray(tangent0), forces
     )
