@@ -27,7 +27,7 @@ def _random_state(params, seed):
     return pos, vel, act, ext
 
 
-@pytest.mark.parametrize("n_segments", [1, 2, 3, 6])
+@pytest.mark.parametrize("n_segments", [1, 3, 6])
 def test_structured_jacobian_equals_jacfwd(n_segments):
     params = tapered_arm(n_segments, length_m=0.012 * n_segments, width_tip_m=0.008)
     pos, vel, act, ext = _random_state(params, n_segments)

@@ -223,7 +223,11 @@ def reaching_summary(ds: xr.Dataset) -> dict:
     force below their optimal length, so the distal arm ahead of the wave
     is floppy and its ellipse undefined); *at the bend* means the bend site
     at that time; *away from the bend* means activated sites more than two
-    sites from it (or any activated site when there is no bend).
+    sites from it (or any activated site when there is no bend). The
+    fraction of stiffening after the bend passes a site is the share of the
+    rise of log(size) (from t = 0 to its maximum, size floored at 1e-6 of its
+    maximum) that happens after the first time the bend's rest arc position
+    exceeds the site's; the linear share is the same for size itself.
     """
     bend = ds["bend_site"].values
     n_t, n_s = ds.sizes["time"], ds.sizes["site"]
@@ -242,6 +246,7 @@ def reaching_summary(ds: xr.Dataset) -> dict:
     times = ds["time"].values
     onset = np.full(n_s, np.nan)
     after_bend_fraction = np.full(n_s, np.nan)
+    after_bend_fraction_linear = np.full(n_s, np.nan)
     arc = ds["site_arc_position"].values
     bend_arc = ds["bend_arc_position"].values
     for s in range(n_s):
@@ -253,10 +258,16 @@ def reaching_summary(ds: xr.Dataset) -> dict:
         passed = np.flatnonzero((bend_arc > arc[s]) | ((bend_arc < 0) & (times > 0.5)))
         if passed.size and final > col[0]:
             t_pass = passed[0]
-            log_size = np.log(np.maximum(col, 1e-300))
+            # floor at 1e-6 of the final size: an unactivated site's ellipse can have
+            # a zero or negative minor eigenvalue (floppy), whose log is meaningless
+            log_size = np.log(np.maximum(col, 1e-6 * final))
             total = log_size.max() - log_size[0]
             after = log_size.max() - log_size[t_pass]
             after_bend_fraction[s] = float(np.clip(after / total, 0, 1)) if total > 0 else np.nan
+            rise = final - col[0]
+            after_bend_fraction_linear[s] = (
+                float(np.clip((final - col[t_pass]) / rise, 0, 1)) if rise > 0 else np.nan
+            )
     valid = np.isfinite(onset)
     order_pairs = np.diff(onset[valid])
     summary = {
@@ -278,8 +289,11 @@ def reaching_summary(ds: xr.Dataset) -> dict:
         "proximal_before_distal": {
             "stiffening_onset_time_s": [None if not np.isfinite(v) else float(v) for v in onset],
             "fraction_of_site_pairs_in_order": float(np.mean(order_pairs >= 0)) if order_pairs.size else None,
-            "median_fraction_of_log_size_increase_after_bend_passes": _nanmedian(
+            "median_fraction_of_log_size_increase_after_bend_passes": _nanmedian(  # see docstring
                 after_bend_fraction[np.isfinite(after_bend_fraction)]
+            ),
+            "median_fraction_of_size_increase_after_bend_passes": _nanmedian(
+                after_bend_fraction_linear[np.isfinite(after_bend_fraction_linear)]
             ),
             "paper": "proximal sites stiffen first; most stiffening after the bend has passed",
         },

@@ -48,7 +48,7 @@ def ellipse_points_mm(center_mm, eig_major, eig_minor, orientation_deg, major_mm
     return np.asarray(center_mm) + pts
 
 
-def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="navy"):
+def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="blue"):
     """Draw the ellipses of every site at time index ``ti`` on ``ax`` (mm)."""
     for s in range(ds.sizes["site"]):
         c = MM_PER_M * ds["site_point"].values[ti, s]
@@ -59,7 +59,7 @@ def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="navy"):
             float(ds["orientation"].values[ti, s]),
             major_mm,
         )
-        ax.plot(pts[:, 0], pts[:, 1], color=color, linewidth=0.8, zorder=5)
+        ax.plot(pts[:, 0], pts[:, 1], color=color, linewidth=1.3, zorder=5)
 
 
 def _mark_bend(ax, ds, ti):
@@ -99,11 +99,11 @@ def figure1(ds: xr.Dataset, path, time_s: float = 0.125, arc_m: float = 0.095, a
     return _save(fig, path)
 
 
-def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), major_mm: float = 5.0):
+def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), major_mm: float = 7.0):
     """Figure 2: ellipses on the arm at several times, segments coloured by activation, bend marked."""
     idx = [_nearest(ds["time"].values, t) for t in times_s]
     limits = arm_limits_mm(ds["positions"].values[idx])
-    fig = _figure((12, 7))
+    fig = _figure((15, 9))
     axes = fig.subplots(2, 3, squeeze=False).ravel()
     for ax, ti in zip(axes, idx):
         draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
