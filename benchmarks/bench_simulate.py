@@ -61,7 +61,7 @@ def _reference(n, y0_pos, horizon):
     arm = numpy_arm.build_tapered_arm(n)
     params = tapered_arm(n)
     wave = TravellingWave.build(params)
-    act = jax.jit(wave)
+    act = jax.jit(lambda t: wave(t))
     act_fn = lambda t: np.asarray(act(t))  # noqa: E731
     pos0 = np.asarray(y0_pos)
     t0 = time.perf_counter()

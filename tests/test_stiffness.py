@@ -263,3 +263,17 @@ def test_probe_time_outside_trajectory_raises(small_arm):
         probe_trajectory(model, traj, [0.5], [0], ProbeSettings(), progress=False)
     with pytest.raises(ValueError, match="not a saved time"):
         probe_trajectory(model, traj, [0.0005], [0], ProbeSettings(), progress=False)
+
+
+def test_static_variants_fit_the_other_definition(small_arm):
+    """One set of probe runs fitted under variant 1 equals a run whose default is that definition."""
+    from octoarm.stiffness.probe import stiffness_field
+
+    params, state, act = small_arm
+    field = _field(params, state, act, sites=[1, 2])
+    other = dataclasses.replace(params, static_pressure_load=StaticPressureLoad.CONFIGURATION_ONLY)
+    direct = _field(other, state, act, sites=[1, 2])
+    refit = stiffness_field(field.probes, variant=1)
+    np.testing.assert_allclose(np.asarray(refit.K), np.asarray(direct.K), rtol=1e-10, atol=1e-8)
+    with pytest.raises(ValueError, match="variant 2 does not exist"):
+        stiffness_field(field.probes, variant=2)

@@ -18,12 +18,12 @@ import xarray as xr
 
 from octoarm.model import geometry
 from octoarm.io.trajectory import segment_activation
-from octoarm.model.params import ArmParams, StaticPressureLoad
+from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
 from octoarm.stiffness.bendpoint import detect_bend
 from octoarm.stiffness.interface import OctopusArmModel
-from octoarm.stiffness.probe import ProbeSettings, StiffnessField, measure_stiffness
+from octoarm.stiffness.probe import ProbeSettings, StiffnessField, measure_stiffness, stiffness_field
 
 PAPER_REACHING = {
     "delta_orientation_at_bend_deg": 30.0,
@@ -161,15 +161,10 @@ def run_reaching(
     sites = np.arange(model.n_sites)
     field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
     ds = stiffness_dataset(params, field, times, sites)
-    # The same probe runs under the other definition of the static pressure
+    # The same probe runs fitted under the other definition of the static pressure
     # (StaticPressureLoad): the dynamics do not depend on it, only dF_static does.
-    alt_load = next(v for v in StaticPressureLoad if v is not params.static_pressure_load)
-    alt_params = dataclasses.replace(params, static_pressure_load=alt_load)
-    alt_model = OctopusArmModel(alt_params, probe_steps=settings.probe_steps)
-    alt = stiffness_dataset(
-        params, probe_trajectory(alt_model, traj, times, sites, settings.probe, progress=progress),
-        times, sites,
-    )
+    alt_load = model.static_variants[1]
+    alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), times, sites)
     for name in ALT_VARIABLES:
         ds[f"{name}_alt"] = alt[name]
         ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value

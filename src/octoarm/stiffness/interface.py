@@ -38,7 +38,7 @@ from jaxtyping import Array, Float
 from octoarm.model import geometry
 from octoarm.model.forces import force_breakdown
 from octoarm.model.layout import DORSAL, VENTRAL
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, StaticPressureLoad
 from octoarm.model.posture import ArmState
 from octoarm.sim.integrators import integrate_fixed, integrate_fixed_shared
 from octoarm.sim.schedules import ConstantActivation
@@ -76,6 +76,12 @@ class ProbeableModel(eqx.Module):
     @abc.abstractmethod
     def run(self, state, activation, load, duration_s):
         """State after ``duration_s`` (s) with activation and load held constant."""
+
+    def static_site_force_variants(self, state, activation, load, site) -> Float[Array, "V 2"]:
+        """Static force (N) under every definition the model offers, (V, 2); row 0 is
+        :meth:`static_site_force`. Lets one set of probe runs be fitted under several
+        definitions. The default offers one."""
+        return self.static_site_force(state, activation, load, site)[None]
 
     def run_batch(self, state, activation, loads, duration_s):
         """Unloaded run and one run per load (leading axis B) from one state.
@@ -150,6 +156,24 @@ class OctopusArmModel(ProbeableModel):
     def static_site_force(self, state: ArmState, activation, load, site):
         fb = force_breakdown(self.params, state.positions, state.velocities, activation, load)
         return jnp.mean(fb.static()[site + 1], axis=0)
+
+    @property
+    def static_variants(self) -> tuple[StaticPressureLoad, StaticPressureLoad]:
+        """The two static-force definitions of :meth:`static_site_force_variants`, in order."""
+        primary = self.params.static_pressure_load
+        other = next(v for v in StaticPressureLoad if v is not primary)
+        return primary, other
+
+    def static_site_force_variants(self, state: ArmState, activation, load, site):
+        """Row 0: the params' StaticPressureLoad definition; row 1: the other one."""
+        fb = force_breakdown(self.params, state.positions, state.velocities, activation, load)
+        configuration = (fb.muscle_elastic + fb.gravity + fb.pressure_static)[site + 1]
+        with_external = configuration + fb.pressure_external[site + 1]
+        by_kind = {
+            StaticPressureLoad.CONFIGURATION_ONLY: jnp.mean(configuration, axis=0),
+            StaticPressureLoad.WITH_EXTERNAL: jnp.mean(with_external, axis=0),
+        }
+        return jnp.stack([by_kind[v] for v in self.static_variants])
 
     def run(self, state: ArmState, activation, load, duration_s):
         schedule = ConstantActivation(activation)

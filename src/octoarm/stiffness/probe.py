@@ -90,6 +90,7 @@ class ProbeResult(eqx.Module):
 
     dx: Float[Array, "T S D 2"]  # m, displacement of the site point, pushed - unpushed
     dF_static: Float[Array, "T S D 2"]  # N, change of the static force at the site
+    dF_static_variants: Float[Array, "T S D V 2"]  # N, the same under each model definition
     point: Float[Array, "T S 2"]  # m, site point at t0
     tangent: Float[Array, "T S 2"]  # local unit tangent at t0
     forces: Float[Array, "D 2"]  # N, the applied forces
@@ -124,11 +125,11 @@ def _probe_times(model: ProbeableModel, states, activations, sites, forces, dura
         ref_end, ends = model.run_batch(state, act, loads, duration_s)
         zero = model.zero_load()
         x_unp = jax.vmap(lambda s: model.site_point(ref_end, s))(sites)
-        f_unp = jax.vmap(lambda s: model.static_site_force(ref_end, act, zero, s))(sites)
+        f_unp = jax.vmap(lambda s: model.static_site_force_variants(ref_end, act, zero, s))(sites)
         x_per = jax.vmap(model.site_point)(ends, site_flat).reshape(n_s, n_d, 2)
-        f_per = jax.vmap(lambda e, load, s: model.static_site_force(e, act, load, s))(
+        f_per = jax.vmap(lambda e, load, s: model.static_site_force_variants(e, act, load, s))(
             ends, loads, site_flat
-        ).reshape(n_s, n_d, 2)
+        ).reshape(n_s, n_d, -1, 2)
         point0 = jax.vmap(lambda s: model.site_point(state, s))(sites)
         tangent0 = jax.vmap(lambda s: model.site_tangent(state, s))(sites)
         return x_per - x_unp[:, None], f_per - f_unp[:, None], point0, tangent0
@@ -185,7 +186,7 @@ def probe(
             outs.append([np.asarray(r)[:m] for r in res])
             bar.update(m * per_time)
     dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
-    bad = ~(np.isfinite(dx).all(axis=-1) & np.isfinite(dF).all(axis=-1))
+    bad = ~(np.isfinite(dx).all(axis=-1) & np.isfinite(dF).all(axis=(-1, -2)))
     if bad.any():
         ti, si, di = (int(v) for v in np.argwhere(bad)[0])
         raise ProbeUnstable(
@@ -195,13 +196,21 @@ def probe(
             time_index=ti, site=int(sites_np[si]),
         )
     return ProbeResult(
-        jnp.asarray(dx), jnp.asarray(dF), jnp.asarray(point0), jnp.asarray(tangent0), forces
+        jnp.asarray(dx), jnp.asarray(dF[..., 0, :]), jnp.asarray(dF), jnp.asarray(point0),
+        jnp.asarray(tangent0), forces,
     )
 
 
-def stiffness_field(result: ProbeResult) -> StiffnessField:
-    """Fit K at every (time, site) and compute the ellipse metrics against the local tangent."""
-    fit = fit_stiffness(result.dx, result.dF_static)
+def stiffness_field(result: ProbeResult, variant: int = 0) -> StiffnessField:
+    """Fit K at every (time, site) and compute the ellipse metrics against the local tangent.
+
+    ``variant`` picks the model's static-force definition
+    (:meth:`ProbeableModel.static_site_force_variants`; 0 is the default one).
+    """
+    n_var = result.dF_static_variants.shape[-2]
+    if not 0 <= variant < n_var:
+        raise ValueError(f"static-force variant {variant} does not exist: the model offers {n_var}")
+    fit = fit_stiffness(result.dx, result.dF_static_variants[..., variant, :])
     return StiffnessField(fit, ellipse_metrics(fit.K, result.tangent), result)
 
 
