@@ -45,6 +45,10 @@ def numpy_probe(arm, pos, vel, act, site, settings):
     """17 one-at-a-time NumPy reference runs at one (state, site): returns K (2, 2) and wall time."""
     boundary = site + 1
     act_fn = lambda t: act  # noqa: E731
+    # the clamped base nodes carry round-off motion (~1e-18 m/s) from the stage solves
+    pos, vel = pos.copy(), vel.copy()
+    pos[0] = arm.rest_positions[0]
+    vel[0] = 0.0
 
     def run(force):
         ext = np.zeros_like(pos)

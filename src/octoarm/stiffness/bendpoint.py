@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from octoarm.model.layout import DORSAL, VENTRAL
+from octoarm.model import geometry
 
 DEFAULT_BEND_THRESHOLD_DEG = 45.0  # [H12] IV-A: adjacent segments differing by more than 45 deg
 
@@ -59,9 +59,9 @@ DEFAULT_BEND_THRESHOLD_DEG = 45.0  # [H12] IV-A: adjacent segments differing by 
 def centreline(
     positions: Float[Array, "... n_boundaries 2 2"],
 ) -> Float[Array, "... n_boundaries 2"]:
-    """Centreline points ``c_i = (v_i + d_i)/2`` (m), shape (..., N + 1, 2)."""
-    positions = jnp.asarray(positions)
-    return 0.5 * (positions[..., VENTRAL, :] + positions[..., DORSAL, :])
+    """Centreline points ``c_i = (v_i + d_i)/2`` (m), shape (..., N + 1, 2) (one definition:
+    :func:`octoarm.model.geometry.centreline`)."""
+    return geometry.centreline(jnp.asarray(positions))
 
 
 def segment_orientations(positions: Float[Array, "... n_boundaries 2 2"]) -> Float[Array, "... N"]:
