@@ -269,12 +269,33 @@ COMMANDS: tuple[Command, ...] = (
 )
 
 
+#: Where compiled kernels are kept between runs (JAX persistent compilation cache).
+DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "octoarm" / "jax"
+
+
+def enable_compile_cache(folder: str) -> None:
+    """Keep compiled kernels in ``folder`` so a later run skips compilation ('none': off)."""
+    if folder.lower() == "none":
+        return
+    import jax
+
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with one subparser per entry of :data:`COMMANDS`."""
     parser = argparse.ArgumentParser(
         prog="octoarm", description="Simulate a 2D octopus arm and analyse its stiffness."
     )
     parser.add_argument("--version", action="version", version=f"octoarm {__version__}")
+    parser.add_argument(
+        "--compile-cache",
+        default=str(DEFAULT_COMPILE_CACHE),
+        help="folder for JAX's persistent compilation cache, reused by later runs "
+        f"('none' disables; default {DEFAULT_COMPILE_CACHE})",
+    )
     subparsers = parser.add_subparsers(dest="command_name", required=True, metavar="COMMAND")
     for command in COMMANDS:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
@@ -290,6 +311,7 @@ def _one_line(error: BaseException) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status."""
     args = build_parser().parse_args(argv)
+    enable_compile_cache(args.compile_cache)
     try:
         return args.command.run(args)
     except EXPECTED_ERRORS as error:
