@@ -250,7 +250,7 @@ def test_shipped_configs_hold_what_they_promise():
     assert bending["arm"]["shape"] == "square" and bending["initial"]["posture"] == "straight"
     assert bending["activation"] == {
         "kind": "bend",
-        "dorsal": 0.6,
+        "dorsal": 0.33,
         "ventral": 0.3,
         "transverse": 0.5,
     }
