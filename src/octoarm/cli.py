@@ -167,6 +167,8 @@ REACHING_DEFAULT_CONFIG: dict = {
 }
 #: Probe-time spacing of the full study (s): 101 times over the 1.5 s reach.
 REACHING_PROBE_DT_S = 0.015
+#: The instant of the paper's Figure 1 (s), always among the probe times.
+REACHING_FIGURE1_TIME_S = 0.125
 #: --quick: probe every 0.1 s (16 times) and integrate at rtol 1e-4.
 REACHING_QUICK_PROBE_DT_S = 0.1
 REACHING_QUICK_RTOL = 1e-4
@@ -205,7 +207,10 @@ def run_reaching(args: argparse.Namespace) -> int:
     dt = REACHING_QUICK_PROBE_DT_S if args.quick else REACHING_PROBE_DT_S
     duration = float(times[-1] - times[0])
     n_probe = int(round(duration / dt)) + 1
-    probe_times = tuple(np.round(times[0] + dt * np.arange(n_probe), 12))
+    grid = np.round(times[0] + dt * np.arange(n_probe), 12)
+    # the paper's Figure 1 instant, probed exactly when it lies within the run
+    extra = [REACHING_FIGURE1_TIME_S] if times[0] <= REACHING_FIGURE1_TIME_S <= times[-1] else []
+    probe_times = tuple(np.unique(np.concatenate([grid, extra])))
     probe_kw = {}
     if args.force_n is not None:
         probe_kw["force_n"] = args.force_n
