@@ -27,7 +27,7 @@ bend_angle_deg = 30.0
 kind = "wave"
 travel_time_s = 0.2
 [simulation]
-duration_s = 0.2
+duration_s = 0.3
 output_dt_s = 0.1
 """
 
@@ -46,7 +46,7 @@ def test_reaching_cli_writes_every_output(tmp_path):
                  "fig3_size_shape_orientation.png", "reaching_ellipses.gif"):
         assert (out / name).stat().st_size > 0, name
     ds = xr.open_dataset(out / "reaching.nc", engine="h5netcdf")
-    assert ds.sizes["time"] == 4 and ds.sizes["site"] == 3  # 0, 0.1, 0.2 s and the Figure 1 instant 0.125 s
+    assert ds.sizes["time"] == 4 and ds.sizes["site"] == 3  # 0, 0.15, 0.3 s (quick grid) and the Figure 1 instant 0.125 s
     for var in ("K", "size", "shape", "orientation", "delta_orientation", "tangential_stiffness",
                 "perpendicular_stiffness", "eig_error_major", "eig_error_minor", "bend_site"):
         assert np.all(np.isfinite(ds[var].values)), var
