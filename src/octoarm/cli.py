@@ -193,7 +193,8 @@ def run_reaching(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from octoarm.experiments.reaching import ReachingSettings, reaching_summary, run_reaching as study
+    from octoarm.experiments.reaching import ReachingSettings, reaching_summary
+    from octoarm.experiments.reaching import run_reaching as study
     from octoarm.io.atomic import write_text_atomic
     from octoarm.io.config import parse_config
     from octoarm.plot import stiffness as splot

@@ -16,14 +16,18 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from octoarm.model import geometry
 from octoarm.io.trajectory import segment_activation
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
 from octoarm.stiffness.bendpoint import detect_bend
 from octoarm.stiffness.interface import OctopusArmModel
-from octoarm.stiffness.probe import ProbeSettings, StiffnessField, measure_stiffness, stiffness_field
+from octoarm.stiffness.probe import (
+    ProbeSettings,
+    StiffnessField,
+    measure_stiffness,
+    stiffness_field,
+)
 
 PAPER_REACHING = {
     "delta_orientation_at_bend_deg": 30.0,
@@ -340,8 +344,3 @@ def _finite_json(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
-
-
-def centreline_mm(positions) -> np.ndarray:
-    """Centreline points in mm (for plots)."""
-    return 1e3 * np.asarray(geometry.centreline(jnp.asarray(positions)))

@@ -49,7 +49,7 @@ def _as_f64(value) -> Array:
     return jnp.asarray(value, dtype=jnp.float64)
 
 
-def force_velocity(vstar: Float[Array, "..."], smoothing: float | Array) -> Float[Array, "..."]:
+def force_velocity(vstar: Float[Array, ...], smoothing: float | Array) -> Float[Array, ...]:
     """Force-velocity factor f_v(v*) of MODEL.md 4.3, C^1-smoothed (dimensionless).
 
     ``vstar`` is the normalised lengthening velocity (dl/dt)/v_max;
@@ -76,11 +76,11 @@ class ForceLengthCurves(eqx.Module):
     """
 
     @abc.abstractmethod
-    def active(self, lam: Float[Array, "..."]) -> Float[Array, "..."]:
+    def active(self, lam: Float[Array, ...]) -> Float[Array, ...]:
         """Active force-length factor f_a(lambda), dimensionless."""
 
     @abc.abstractmethod
-    def passive(self, lam: Float[Array, "..."]) -> Float[Array, "..."]:
+    def passive(self, lam: Float[Array, ...]) -> Float[Array, ...]:
         """Passive force-length factor f_p(lambda), dimensionless."""
 
     @property

@@ -30,10 +30,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
-import numpy as np
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 from jaxtyping import Array, Float
 
 # Rodas4 coefficients (Hairer & Wanner 1996, RODAS; gamma = 1/4).
