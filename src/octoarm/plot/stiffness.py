@@ -48,7 +48,7 @@ def ellipse_points_mm(center_mm, eig_major, eig_minor, orientation_deg, major_mm
     return np.asarray(center_mm) + pts
 
 
-def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="blue"):
+def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="#7b1fa2"):
     """Draw the ellipses of every site at time index ``ti`` on ``ax`` (mm)."""
     for s in range(ds.sizes["site"]):
         c = MM_PER_M * ds["site_point"].values[ti, s]
@@ -112,8 +112,8 @@ def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), ma
         ax.set_xlim(limits[0][0] - 10, limits[0][1] + 10)
         ax.set_ylim(limits[1][0] - 10, limits[1][1] + 10)
         ax.set_title(f"t = {ds['time'].values[ti]:.3f} s")
-    fig.suptitle("Stiffness ellipses during reaching (each scaled to the same major axis; "
-                 "blue arrow: bend point)")
+    fig.suptitle("Stiffness ellipses (purple) during reaching, each scaled to the same major axis "
+                 "with shape and angle kept; blue arrow: bend point")
     return _save(fig, path)
 
 
