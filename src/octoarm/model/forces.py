@@ -83,15 +83,19 @@ class ForceBreakdown(eqx.Module):
             + self.pressure_baumgarte
         )
 
-    def static(self) -> Float[Array, "N+1 2 2"]:
+    def static(self, include_external_pressure: bool | None = None) -> Float[Array, "N+1 2 2"]:
         """Static force (N), STIFFNESS.md 1: muscle elastic + gravity + static pressure.
 
         Excludes drag, muscle damping, the dynamic and Baumgarte pressure and
         the external force itself. Whether the pressure's response to the
-        external force counts as static is ``ArmParams.static_pressure_load``.
+        external force counts as static is ``ArmParams.static_pressure_load``
+        (``include_external_pressure`` overrides it, e.g. to evaluate both
+        definitions from one breakdown).
         """
+        if include_external_pressure is None:
+            include_external_pressure = self.static_includes_external_pressure
         f = self.muscle_elastic + self.gravity + self.pressure_static
-        if self.static_includes_external_pressure:
+        if include_external_pressure:
             f = f + self.pressure_external
         return f
 

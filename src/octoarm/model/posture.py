@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -59,23 +58,26 @@ def _rotate(points, angle_rad):
     return points @ r.T
 
 
+@eqx.filter_jit
+def _newton_projection_step(params: ArmParams, pos):
+    """One mass-weighted Newton step towards A(q) = A_0; returns (new positions, max relative area error)."""
+    grads = geometry.corner_area_gradients(pos)
+    resid = geometry.segment_areas(pos) - params.rest_area
+    lam = _pressure_solve(params, grads, resid[:, None])[:, 0]
+    dq = -geometry.scatter_corners(grads * lam[:, None, None]) * params.inverse_mass[..., None]
+    return pos + dq, jnp.max(jnp.abs(resid) / params.rest_area)
+
+
 def project_onto_constraint(
     params: ArmParams, positions, tol: float = 1e-12, max_iter: int = 50
 ) -> Float[Array, "N+1 2 2"]:
-    """Mass-weighted Newton projection of positions onto A(q) = A_0, base fixed (m)."""
+    """Mass-weighted Newton projection of positions onto A(q) = A_0, base fixed (m).
+
+    The Newton step is compiled once per arm size and reused by every call.
+    """
     pos = jnp.asarray(positions)
-    inv_m = params.inverse_mass
-
-    @jax.jit
-    def newton(pos):
-        grads = geometry.corner_area_gradients(pos)
-        resid = geometry.segment_areas(pos) - params.rest_area
-        lam = _pressure_solve(params, grads, resid[:, None])[:, 0]
-        dq = -geometry.scatter_corners(grads * lam[:, None, None]) * inv_m[..., None]
-        return pos + dq, jnp.max(jnp.abs(resid) / params.rest_area)
-
     for _ in range(max_iter):
-        pos, err = newton(pos)
+        pos, err = _newton_projection_step(params, pos)
         if float(err) < tol:
             break
     final = float(jnp.max(jnp.abs(geometry.segment_areas(pos) - params.rest_area) / params.rest_area))

@@ -167,11 +167,11 @@ class OctopusArmModel(ProbeableModel):
     def static_site_force_variants(self, state: ArmState, activation, load, site):
         """Row 0: the params' StaticPressureLoad definition; row 1: the other one."""
         fb = force_breakdown(self.params, state.positions, state.velocities, activation, load)
-        configuration = (fb.muscle_elastic + fb.gravity + fb.pressure_static)[site + 1]
-        with_external = configuration + fb.pressure_external[site + 1]
         by_kind = {
-            StaticPressureLoad.CONFIGURATION_ONLY: jnp.mean(configuration, axis=0),
-            StaticPressureLoad.WITH_EXTERNAL: jnp.mean(with_external, axis=0),
+            kind: jnp.mean(
+                fb.static(kind is StaticPressureLoad.WITH_EXTERNAL)[site + 1], axis=0
+            )
+            for kind in StaticPressureLoad
         }
         return jnp.stack([by_kind[v] for v in self.static_variants])
 
