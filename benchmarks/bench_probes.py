@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 import octoarm
-from octoarm.cli import REACHING_DEFAULT_CONFIG
+from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
 from octoarm.io.config import build_control, build_run, parse_config
 from octoarm.model.posture import ArmState
 from octoarm.reference import numpy_arm

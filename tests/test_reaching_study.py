@@ -6,7 +6,8 @@ import pathlib
 import numpy as np
 import xarray as xr
 
-from octoarm.cli import REACHING_DEFAULT_CONFIG, main
+from octoarm.cli import main
+from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
 from octoarm.io.config import load_config, parse_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

@@ -32,11 +32,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import xarray as xr
-
 from octoarm import __version__
+from octoarm.experiments.common import holds_config
 from octoarm.io.config import ConfigError, build_control, build_run, load_config
-from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+from octoarm.io.netcdf import read_dataset, write_dataset
 from octoarm.io.trajectory import (
     activation_front,
     dataset_segment_activation,
@@ -75,15 +74,7 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
-def _holds_config(path: Path, config: dict) -> bool:
-    """Whether ``path`` is a readable result written from exactly ``config``."""
-    if not path.is_file():
-        return False
-    try:
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
-            return read_config(ds) == config
-    except (OSError, ValueError):
-        return False
+_holds_config = holds_config
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -153,100 +144,45 @@ def run_plot_arm(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-# --------------------------------------------------------------------------- reaching
+# --------------------------------------------------------------------------- studies
 
-#: The reaching study's default configuration (the same as configs/reaching.toml; a test checks it).
-REACHING_DEFAULT_CONFIG: dict = {
-    "arm": {"shape": "tapered", "n_segments": 20, "length_m": 0.24, "width_base_m": 0.015,
-            "width_tip_m": 0.001},
-    "muscle": {"law": "hill", "curves": "placeholder"},
-    "initial": {"posture": "bent", "straight_length_m": 0.024, "radius_m": 0.02,
-                "bend_angle_deg": 135.0},
-    "activation": {"kind": "wave", "a_max": 1.0, "tau_s": 0.02, "travel_time_s": 1.0},
-    "simulation": {"duration_s": 1.5, "output_dt_s": 0.005},
-}
-#: Probe-time spacing of the full study (s): 101 times over the 1.5 s reach.
-REACHING_PROBE_DT_S = 0.015
-#: The instant of the paper's Figure 1 (s), always among the probe times.
-REACHING_FIGURE1_TIME_S = 0.125
-#: --quick: probe every 0.15 s (11 times, plus the Figure 1 instant) and integrate at rtol 1e-4.
-REACHING_QUICK_PROBE_DT_S = 0.15
-REACHING_QUICK_RTOL = 1e-4
+
+def _add_study_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    """The arguments every study command shares: -o DIR, --quick, --force, --no-progress."""
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    parser.add_argument("--quick", action="store_true", help="a coarse, fast version of the study")
+    parser.add_argument("--force", action="store_true",
+                        help=f"recompute even if DIR/{name}.nc is current")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _report_study(output) -> int:
+    """Print what a study runner wrote (a :class:`~octoarm.experiments.common.StudyOutput`)."""
+    state = "reused" if output.reused else "wrote"
+    names = ", ".join(p.name for p in output.figures.values())
+    print(f"{output.name}: {state} {output.dataset_path}; figures {names}; "
+          f"{output.name}_summary.json")
+    return EXIT_OK
 
 
 def _add_reaching_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="simulation configuration (TOML); default: configs/reaching.toml's content")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"coarse grid: probe every {REACHING_QUICK_PROBE_DT_S} s, rtol {REACHING_QUICK_RTOL}")
     parser.add_argument("--force-n", type=float, default=None, help="probe force F_ext (N), default 0.01")
     parser.add_argument("--probe-interval-s", type=float, default=None,
                         help="probe interval dt_probe (s), default 0.002")
-    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    parser.add_argument("--force", action="store_true", help="recompute even if DIR/reaching.nc is current")
-    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    _add_study_arguments(parser, "reaching")
 
 
 def run_reaching(args: argparse.Namespace) -> int:
     """``octoarm reaching``: the paper's Section IV-A study into DIR (netCDF, figures, summary)."""
-    import json
+    from octoarm.experiments.reaching import run_reaching_study
 
-    import numpy as np
-
-    from octoarm.experiments.reaching import ReachingSettings, reaching_summary
-    from octoarm.experiments.reaching import run_reaching as study
-    from octoarm.io.atomic import write_text_atomic
-    from octoarm.io.config import parse_config
-    from octoarm.plot import stiffness as splot
-    from octoarm.stiffness.probe import ProbeSettings
-
-    cfg = load_config(args.config) if args.config is not None else parse_config(REACHING_DEFAULT_CONFIG)
-    if args.quick:
-        cfg = parse_config({**cfg.to_dict(), "simulation": {**cfg.to_dict()["simulation"],
-                                                             "rtol": REACHING_QUICK_RTOL}})
-    params, state0, schedule, times = build_run(cfg)
-    dt = REACHING_QUICK_PROBE_DT_S if args.quick else REACHING_PROBE_DT_S
-    duration = float(times[-1] - times[0])
-    n_probe = int(round(duration / dt)) + 1
-    grid = np.round(times[0] + dt * np.arange(n_probe), 12)
-    # the paper's Figure 1 instant, probed exactly when it lies within the run
-    extra = [REACHING_FIGURE1_TIME_S] if times[0] <= REACHING_FIGURE1_TIME_S <= times[-1] else []
-    probe_times = tuple(np.unique(np.concatenate([grid, extra])))
-    probe_kw = {}
-    if args.force_n is not None:
-        probe_kw["force_n"] = args.force_n
-    if args.probe_interval_s is not None:
-        probe_kw["duration_s"] = args.probe_interval_s
-    settings = ReachingSettings(probe_times_s=probe_times, probe=ProbeSettings(**probe_kw))
-    config = {**cfg.to_dict(), "study": {
-        "name": "reaching", "quick": bool(args.quick), "probe_times_s": list(probe_times),
-        "probe_force_n": float(settings.probe.force_n),
-        "probe_duration_s": float(settings.probe.duration_s),
-        "probe_directions": int(settings.probe.n_directions),
-        "probe_steps": int(settings.probe_steps),
-    }}
-    out = Path(args.output)
-    nc = out / "reaching.nc"
-    if not args.force and _holds_config(nc, config):
-        print(f"{nc} already holds this study; --force recomputes it")
-        ds = read_dataset(nc)
-    else:
-        ds, _ = study(
-            params, state0, schedule, settings,
-            control=build_control(cfg, params),
-            front_arc_position_m=activation_front(schedule, probe_times),
-            progress=not args.no_progress,
-        )
-        write_dataset(ds, nc, config)
-    summary = reaching_summary(ds)
-    write_text_atomic(out / "reaching_summary.json", json.dumps(summary, indent=2))
-    splot.figure1(ds, out / "fig1_probe.png")
-    splot.figure2(ds, out / "fig2_ellipses.png")
-    splot.figure3(ds, out / "fig3_size_shape_orientation.png")
-    splot.animate_ellipses(ds, out / "reaching_ellipses.gif")
-    print(f"wrote {nc}, reaching_summary.json, fig1_probe.png, fig2_ellipses.png, "
-          f"fig3_size_shape_orientation.png, reaching_ellipses.gif into {out}")
-    return EXIT_OK
+    cfg = load_config(args.config) if args.config is not None else None
+    return _report_study(run_reaching_study(
+        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
+        config=cfg, force_n=args.force_n, probe_interval_s=args.probe_interval_s,
+    ))
 
 
 # --------------------------------------------------------------------------- registry and entry

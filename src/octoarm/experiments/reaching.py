@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from octoarm.io.trajectory import segment_activation
+from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
+from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
+from octoarm.io.trajectory import activation_front, segment_activation
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
@@ -40,6 +43,24 @@ PAPER_REACHING = {
 ALT_VARIABLES = ("K", "size", "shape", "delta_orientation", "tangential_stiffness",
                  "perpendicular_stiffness", "eig_error_major", "eig_error_minor")
 
+#: The reaching study's default configuration (the same as configs/reaching.toml; a test checks it).
+REACHING_DEFAULT_CONFIG: dict = {
+    "arm": {"shape": "tapered", "n_segments": 20, "length_m": 0.24, "width_base_m": 0.015,
+            "width_tip_m": 0.001},
+    "muscle": {"law": "hill", "curves": "placeholder"},
+    "initial": {"posture": "bent", "straight_length_m": 0.024, "radius_m": 0.02,
+                "bend_angle_deg": 135.0},
+    "activation": {"kind": "wave", "a_max": 1.0, "tau_s": 0.02, "travel_time_s": 1.0},
+    "simulation": {"duration_s": 1.5, "output_dt_s": 0.005},
+}
+#: Probe-time spacing of the full study (s): 101 times over the 1.5 s reach.
+REACHING_PROBE_DT_S = 0.015
+#: The instant of the paper's Figure 1 (s), always among the probe times.
+REACHING_FIGURE1_TIME_S = 0.125
+#: --quick: probe every 0.15 s (11 times, plus the Figure 1 instant) and integrate at rtol 1e-4.
+REACHING_QUICK_PROBE_DT_S = 0.15
+REACHING_QUICK_RTOL = 1e-4
+
 ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this
 
 
@@ -54,7 +75,7 @@ class ReachingSettings:
     """
 
     probe_times_s: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.5, 101), 10))
-    probe: ProbeSettings = ProbeSettings()
+    probe: ProbeSettings = ProbeSettings()  # noqa: RUF009 (immutable)
     probe_steps: int = 16
 
     def __post_init__(self):
@@ -344,3 +365,162 @@ def _finite_json(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def reaching_setup(config: SimulationConfig | None = None, *, quick: bool = False,
+                   force_n: float | None = None, probe_interval_s: float | None = None):
+    """The reaching study's model, settings and full configuration.
+
+    ``config``: the simulation configuration (default
+    :data:`REACHING_DEFAULT_CONFIG`); ``quick`` integrates at rtol
+    :data:`REACHING_QUICK_RTOL` and probes every
+    :data:`REACHING_QUICK_PROBE_DT_S` s instead of every
+    :data:`REACHING_PROBE_DT_S` s. ``force_n`` (N) and ``probe_interval_s``
+    (s) override the probe defaults. Returns ``(cfg, params, state0,
+    schedule, settings, study_config)``, the last the JSON-able dict that
+    identifies the result on disk.
+    """
+    cfg = config if config is not None else parse_config(REACHING_DEFAULT_CONFIG)
+    if quick:
+        d = cfg.to_dict()
+        cfg = parse_config({**d, "simulation": {**d["simulation"], "rtol": REACHING_QUICK_RTOL}})
+    params, state0, schedule, times = build_run(cfg)
+    dt = REACHING_QUICK_PROBE_DT_S if quick else REACHING_PROBE_DT_S
+    duration = float(times[-1] - times[0])
+    n_probe = round(duration / dt) + 1
+    grid = np.round(times[0] + dt * np.arange(n_probe), 12)
+    # the paper's Figure 1 instant, probed exactly when it lies within the run
+    extra = [REACHING_FIGURE1_TIME_S] if times[0] <= REACHING_FIGURE1_TIME_S <= times[-1] else []
+    probe_times = tuple(float(t) for t in np.unique(np.concatenate([grid, extra])))
+    probe_kw = {}
+    if force_n is not None:
+        probe_kw["force_n"] = force_n
+    if probe_interval_s is not None:
+        probe_kw["duration_s"] = probe_interval_s
+    settings = ReachingSettings(probe_times_s=probe_times, probe=ProbeSettings(**probe_kw))
+    study_config = {**cfg.to_dict(), "study": {
+        "name": "reaching", "quick": bool(quick), "probe_times_s": list(probe_times),
+        "probe_force_n": float(settings.probe.force_n),
+        "probe_duration_s": float(settings.probe.duration_s),
+        "probe_directions": int(settings.probe.n_directions),
+        "probe_steps": int(settings.probe_steps),
+    }}
+    return cfg, params, state0, schedule, settings, study_config
+
+
+def run_reaching_study(
+    out_dir,
+    *,
+    quick: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    config: SimulationConfig | None = None,
+    force_n: float | None = None,
+    probe_interval_s: float | None = None,
+    figures: bool = True,
+) -> StudyOutput:
+    """The reaching study into ``out_dir``: reaching.nc, Figures 1-3, the animation, the summary.
+
+    A ``reaching.nc`` already written from the same configuration and
+    settings is reused (``force`` recomputes). See :func:`reaching_setup` for
+    the arguments. ``figures=False`` skips the figures and the animation
+    (for studies that only need the dataset).
+    """
+    from octoarm.plot import stiffness as splot
+
+    out = Path(out_dir)
+    cfg, params, state0, schedule, settings, study_config = reaching_setup(
+        config, quick=quick, force_n=force_n, probe_interval_s=probe_interval_s)
+    times = settings.probe_times_s
+
+    def compute():
+        ds, _ = run_reaching(
+            params, state0, schedule, settings,
+            control=build_control(cfg, params),
+            front_arc_position_m=activation_front(schedule, np.asarray(times)),
+            progress=progress,
+        )
+        return ds
+
+    ds, reused = reuse_or_compute(out / "reaching.nc", study_config, compute, force=force)
+    summary = reaching_summary(ds)
+    comparisons = reaching_comparisons(summary)
+    write_summary(out, "reaching", summary, comparisons)
+    figs = {}
+    if figures:
+        figs = {
+            "fig1": splot.figure1(ds, out / "fig1_probe.png"),
+            "fig2": splot.figure2(ds, out / "fig2_ellipses.png"),
+            "fig3": splot.figure3(ds, out / "fig3_size_shape_orientation.png"),
+            "animation": splot.animate_ellipses(ds, out / "reaching_ellipses.gif"),
+        }
+    return StudyOutput("reaching", out / "reaching.nc", figs, summary, comparisons, reused)
+
+
+def _fmt(value, unit="", digits=3) -> str:
+    if value is None:
+        return "n/a"
+    return f"{value:.{digits}g}{(' ' + unit) if unit else ''}"
+
+
+def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
+    """The rows of the paper-against-octoarm table for Section IV-A (from :func:`reaching_summary`)."""
+    align = summary["alignment_away_from_bend"]
+    bend = summary["deviation_at_bend"]
+    order = summary["proximal_before_distal"]
+    err = summary["fit_errors_pct"]
+    alt = summary.get("alternative_static_pressure_load", {})
+    rows = []
+    med = align["median_abs_delta_orientation_deg"]
+    rows.append(Comparison(
+        "Fig. 2", "ellipse major axis against the arm tangent away from the bend, median |delta| (deg)",
+        "aligned with the tangent", _fmt(med, "deg"), med,
+        None if med is None else med < 5.0,
+        "" if med is not None and med < 5.0 else "not aligned: see the static-pressure definition "
+        "(StaticPressureLoad) in the reaching summary",
+    ))
+    out = bend["median_outward_delta_orientation_deg"]
+    ok = out is not None and abs(out - PAPER_REACHING["delta_orientation_at_bend_deg"]) < 10.0
+    rows.append(Comparison(
+        "Fig. 2", "orientation of the ellipse at the bend point, outward from the tangent (deg)",
+        "about 30 deg outward", _fmt(out, "deg"), out, ok,
+        "" if ok else "differs by more than 10 deg from the paper's value",
+    ))
+    frac = order["fraction_of_site_pairs_in_order"]
+    rows.append(Comparison(
+        "Fig. 3", "fraction of neighbouring site pairs whose stiffening onset is proximal first",
+        "proximal sites stiffen first", _fmt(frac), frac,
+        None if frac is None else frac >= 0.8,
+        "" if frac is not None and frac >= 0.8 else "the onset is not ordered proximal to distal",
+    ))
+    after = order["median_fraction_of_log_size_increase_after_bend_passes"]
+    rows.append(Comparison(
+        "Fig. 3", "median share of a site's stiffening (log size) after the bend has passed it",
+        "most of the stiffening happens after the bend passes", _fmt(after), after,
+        None if after is None else after > 0.5,
+        "" if after is not None and after > 0.5 else "most stiffening happens before the bend passes",
+    ))
+    for key, paper_key, label in (
+        ("away_p90_major", "paper_away_major", "major eigenvalue error away from the bend, 90th pct (%)"),
+        ("away_p90_minor", "paper_away_minor", "minor eigenvalue error away from the bend, 90th pct (%)"),
+        ("bend_max_major", "paper_bend_major", "major eigenvalue error at the bend, max (%)"),
+        ("bend_max_minor", "paper_bend_minor", "minor eigenvalue error at the bend, max (%)"),
+    ):
+        v, p = err[key], err[paper_key]
+        ok = v is not None and v <= p
+        rows.append(Comparison(
+            "Sec. IV-A", label, f"< {p:g} %", _fmt(v, "%"), v, ok,
+            "" if ok else "our least-squares error is larger than the paper's bound; the error "
+            "definition (one-sigma from the fit covariance, octoarm.stiffness.fit) is ours, the "
+            "paper does not define it",
+        ))
+    if alt:
+        a = alt["median_abs_delta_orientation_away_deg"]
+        rows.append(Comparison(
+            "Fig. 2 (alt.)", "as row 1 with the configuration-only static pressure (deg)",
+            "aligned with the tangent", _fmt(a, "deg"), a, None if a is None else a < 5.0,
+            "the alternative definition of the static force (MODEL.md 5.4, StaticPressureLoad."
+            "CONFIGURATION_ONLY) turns the ellipses perpendicular to the arm; the default follows "
+            "the spec literally and reproduces the paper",
+        ))
+    return tuple(rows)
