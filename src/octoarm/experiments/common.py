@@ -77,6 +77,24 @@ class StudyOutput:
     reused: bool = False
 
 
+def code_version() -> str:
+    """octoarm's version plus a hash of its Python sources: any change of the code changes it.
+
+    Stored with every study result, so a result is reused only by the code
+    that computed it.
+    """
+    import hashlib
+
+    import octoarm
+
+    root = Path(octoarm.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return f"{octoarm.__version__}+{digest.hexdigest()[:12]}"
+
+
 def holds_config(path: Path, config: Mapping[str, Any]) -> bool:
     """Whether ``path`` is a readable result written from exactly ``config``."""
     path = Path(path)
@@ -100,10 +118,12 @@ def reuse_or_compute(
 
     Returns ``(dataset, reused)``. ``config`` must be JSON-able and include
     everything the result depends on (the model configuration and the study
-    settings, and ``quick``). The write is atomic, so an interrupted run
-    leaves either the old file or none, never a half-written one.
+    settings, and ``quick``); :func:`code_version` is added to it, so a
+    change of the code recomputes. The write is atomic, so an interrupted
+    run leaves either the old file or none, never a half-written one.
     """
     path = Path(path)
+    config = {**dict(config), "code_version": code_version()}
     if not force and holds_config(path, config):
         return read_dataset(path), True
     ds = compute()

@@ -1,0 +1,203 @@
+"""The reproduction report: one self-contained HTML page (figures embedded as base64 PNG).
+
+For each of the paper's Figures 1-6 and 11-13 the page shows octoarm's
+figure beside a caption saying what the paper's shows; then one table with
+every number the paper reports against ours (the :class:`Comparison` rows of
+every study, with the difference and its explanation), the probe interval
+the reproduction uses and why, and every model choice that fills a gap in
+the papers (MODEL.md section 12) with the value used.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+from collections.abc import Mapping
+from pathlib import Path
+
+from octoarm import __version__
+from octoarm.experiments.common import StudyOutput
+from octoarm.io.atomic import write_text_atomic
+
+#: The paper's figures: (number, study, figure key in the study's outputs, the paper's caption).
+PAPER_FIGURES: tuple[tuple[str, str, str, str], ...] = (
+    ("1", "reaching", "fig1", ("Applying an external force 0.095 m from the base at t = 0.125 s of a "
+     "reach; the stiffness is measured at the white circle, halfway between a dorsal and a ventral "
+     "muscle; the force is applied in 16 directions. Red segments: high activation; green: low.")),
+    ("2", "reaching", "fig2", ("Stiffness ellipses on the arm during reaching, scaled to about the same "
+     "size with shape and angle kept; generally aligned with the arm's tangent, with some deviation "
+     "at the bend point (blue arrow).")),
+    ("3", "reaching", "fig3", ("Size, shape and delta orientation of the stiffness ellipse through the "
+     "reach, one curve per segment: proximal segments stiffen first.")),
+    ("4", "bending", "fig4", "Two bent arm configurations with stiffness ellipses (scaled to fit)."),
+    ("5", "bending", "fig5", ("Major and minor axes of the ellipse against bend angle; error bars: "
+     "variation along the arm. Tangential stiffness falls and perpendicular rises with the bend.")),
+    ("6", "bending", "fig6", ("Size, shape and delta orientation against bend angle; error bars: "
+     "variation along the arm. Area -25 % from 0 to 63 deg, rounder, orientation error < 4 deg.")),
+    ("11", "theory", "fig11", ("Analytical stiffness prediction compared with the stiffness evaluated "
+     "from simulation along the arm at the end of reaching.")),
+    ("12", "theory", "fig12", ("Error in predicting the simulated stiffness with the four analytical "
+     "models (zero / non-zero rest length, at equilibrium / actual configuration).")),
+    ("13", "robustness", "fig13", ("Error in tangential stiffness per segment with F_ext = 0.1 N "
+     "against the 0.01 N baseline: under 1 % for segments 1-15, up to 41 % for the last 5.")),
+)
+
+STYLE = """
+body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
+h1{font-size:1.6em} h2{margin-top:2em;border-bottom:1px solid #ccc}
+figure{margin:1.5em 0;display:flex;gap:1.5em;align-items:flex-start}
+figure img{max-width:70%;border:1px solid #ddd}
+figcaption{font-size:.92em;max-width:30%}
+table{border-collapse:collapse;width:100%;font-size:.88em}
+th,td{border:1px solid #ccc;padding:4px 6px;vertical-align:top;text-align:left}
+th{background:#f3f3f3} .yes{color:#1b7f1b;font-weight:bold} .no{color:#b00020;font-weight:bold}
+.note{background:#f8f8f0;padding:.6em 1em;border-left:4px solid #cc9}
+"""
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+    return f'<img alt="{html.escape(Path(path).name)}" src="data:image/png;base64,{data}">'
+
+
+def _agree(value) -> str:
+    if value is None:
+        return "<td>-</td>"
+    return '<td class="yes">yes</td>' if value else '<td class="no">no</td>'
+
+
+def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, str]]:
+    """Every gap-filling choice (MODEL.md 12 and octoarm's own) with the value used: (item, gap, value)."""
+    from octoarm.experiments.bending import BendingSettings
+    from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
+    from octoarm.io.config import build_run, parse_config
+    from octoarm.stiffness.probe import ProbeSettings
+
+    params, _, schedule, _ = build_run(parse_config(REACHING_DEFAULT_CONFIG))
+    law = params.muscle_law
+    probe = ProbeSettings()
+    bend = BendingSettings()
+    wave = REACHING_DEFAULT_CONFIG["activation"]
+    posture = REACHING_DEFAULT_CONFIG["initial"]
+    rows = [
+        ("12.1 force-length curves f_a, f_p", "data-driven curves in paper I, not readable",
+         f"{type(getattr(law, 'curves', law)).__name__} (MODEL.md 4.5 placeholder)"),
+        ("12.2 drag", "reference areas, velocity, node split",
+         (f"{params.drag_area.value} area, {params.drag_velocity.value} velocity, 1/4 split; "
+         f"C_tan {float(params.c_tan)}, C_per {float(params.c_per)}")),
+        ("12.3 transverse muscles", "one per boundary or two per segment",
+         "one per boundary, tributary area l w"),
+        ("12.4 reaching activation", "groups, amplitude, sigmoid width, sustain",
+         (f"all groups, a_max {wave['a_max']}, tau {wave['tau_s']} s, travel time "
+         f"{wave['travel_time_s']} s, sustained")),
+        ("12.5 initial bent posture", "not readable",
+         (f"straight {posture['straight_length_m']} m, arc radius {posture['radius_m']} m through "
+         f"{posture['bend_angle_deg']} deg, projected onto the constraint")),
+        ("12.6 drift control and integrator", "not stated",
+         (f"Baumgarte zeta {float(params.baumgarte_zeta)}, omega {float(params.baumgarte_omega)} rad/s; "
+         "Rodas4 with exact Jacobian, rtol 1e-6 (quick: 1e-4)")),
+        ("12.7 base", "not stated", "clamped (both base nodes)" if params.clamp_base else "free"),
+        ("12.8 pressure units and C", "", "C = G^T, p in N/m, P = p / d_k in Pa"),
+        ("12.9 depth of a tapered segment", "", "d_k = V_k / A_k0 (frustum volumes)"),
+        ("12.10 taper law", "only the end widths", "linear"),
+        ("12.11 muscle damping", "only f_v known", f"no passive damping (c_visc {float(law.c_visc)})"),
+        ("12.12 f_v sign and kinks", "", f"v* > 0 lengthening; kinks smoothed over {float(law.fv_smoothing)}"),
+        ("12.13 rest/optimal ratio", "per group not stated", "0.8 for every muscle"),
+        ("12.14 segment count", "", f"N = {params.n_segments}"),
+        ("12.15 bend point", "", ("adjacent orientations differing by more than 45 deg; region nearest "
+         "the activation front")),
+        ("12.16 bending-arm size", "not given", "square segments w = l = L/N = 12 mm"),
+        ("12.17 orientation of the plane", "not known", (f"vertical plane, gravity {float(params.gravity)} "
+         "m/s^2 along -y, base segment along +x")),
+        ("12.18 masses of the bending arm", "", "V_k = w^2 l, 1/4 per corner"),
+        ("octoarm: static force of a probe", "what 'pressure with velocity terms zero' includes",
+         (f"{params.static_pressure_load.value} (the probe force enters the static pressure; the "
+         "configuration-only alternative is stored as *_alt)")),
+        ("octoarm: probe interval", "not stated by the paper",
+         f"{float(probe.duration_s) * 1e3:g} ms in 16 fixed Rodas4 steps (see the probe-interval study)"),
+        ("octoarm: probe force split", "'applied to both nodes'", "F_ext on each of the two nodes"),
+        ("octoarm: bending activation level", "only the ratio a_D / a_V given",
+         (f"{bend.level.value}: mean longitudinal activation {bend.longitudinal_reference}, "
+         f"transverse {bend.transverse}")),
+        ("octoarm: bending steady state", "criterion not stated",
+         ("static equilibrium by Newton continuation, checked by simulation (speeds < 1e-6 m/s) and "
+         "linear stability")),
+    ]
+    del schedule
+    return rows
+
+
+def _interval_note(outputs: Mapping[str, StudyOutput]) -> str:
+    pi = outputs.get("probe_interval")
+    text = ("The paper does not state its probe interval. octoarm uses dt_probe = 2 ms "
+            "(ProbeSettings.duration_s): short against the 1 s motion, long against the 16 "
+            "fixed Rodas4 steps that resolve it.")
+    if pi is not None:
+        for c in pi.comparisons:
+            if "interval" in c.quantity.lower():
+                text += f" {c.quantity}: {c.octoarm}. {c.explanation}"
+                break
+    return html.escape(text)
+
+
+def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = False,
+                 wall_s: Mapping[str, float] | None = None) -> Path:
+    """Write the self-contained report page to ``path`` (atomically) and return the path."""
+    path = Path(path)
+    wall_s = wall_s or {}
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<title>octoarm: reproduction of Held, Yekutieli &amp; Flash (ICRA 2012)</title>",
+        f"<style>{STYLE}</style></head><body>",
+        ("<h1>octoarm reproduction of Held, Yekutieli &amp; Flash, “Characterizing the Stiffness of "
+        "a Multi-Segment Flexible Arm During Motion” (ICRA 2012)</h1>"),
+        f"<p>octoarm {html.escape(__version__)}, {'quick' if quick else 'full'} run, written "
+        f"{datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}. Studies: "
+        + ", ".join(f"{html.escape(n)} ({'reused' if o.reused else 'computed'}"
+                    f"{f', {wall_s[n]:.0f} s' if n in wall_s else ''})" for n, o in outputs.items())
+        + ".</p>",
+        f"<p class='note'><b>Probe interval.</b> {_interval_note(outputs)}</p>",
+        "<h2>Figures</h2>",
+    ]
+    for number, study, key, caption in PAPER_FIGURES:
+        out = outputs.get(study)
+        if out is None or key not in out.figures:
+            parts.append(f"<p id='fig{number}'><b>Figure {number}</b>: not run ({html.escape(study)}).</p>")
+            continue
+        parts.append(
+            f"<figure id='fig{number}'>{_img(out.figures[key])}<figcaption><b>Figure {number} "
+            f"(octoarm, {html.escape(study)} study).</b><br>The paper's Figure {number} shows: "
+            f"{html.escape(caption)}</figcaption></figure>"
+        )
+    for study, out in outputs.items():
+        extra = [k for k in out.figures if k not in {f[2] for f in PAPER_FIGURES if f[1] == study}]
+        for key in extra:
+            p = Path(out.figures[key])
+            if p.suffix.lower() == ".png":
+                parts.append(f"<figure id='{html.escape(study)}-{html.escape(key)}'>{_img(p)}<figcaption>"
+                             f"<b>{html.escape(study)}: {html.escape(p.name)}</b> (beyond the paper)"
+                             "</figcaption></figure>")
+    parts.append("<h2>The paper's numbers against octoarm's</h2>")
+    parts.append("<table id='comparisons'><tr><th>figure</th><th>quantity</th><th>paper</th>"
+                 "<th>octoarm</th><th>agrees</th><th>difference and explanation</th></tr>")
+    for study, out in outputs.items():
+        for c in out.comparisons:
+            parts.append(
+                f"<tr class='row'><td>{html.escape(c.figure)}</td><td>{html.escape(c.quantity)}</td>"
+                f"<td>{html.escape(c.paper)}</td><td>{html.escape(c.octoarm)}</td>{_agree(c.agrees)}"
+                f"<td>{html.escape(c.explanation)}</td></tr>"
+            )
+    parts.append("</table>")
+    parts.append("<h2>Model choices that fill gaps in the papers</h2>")
+    parts.append("<table id='choices'><tr><th>item (MODEL.md 12)</th><th>what the papers leave open</th>"
+                 "<th>value used</th></tr>")
+    for item, gap, value in model_choices(outputs):
+        parts.append(f"<tr><td>{html.escape(item)}</td><td>{html.escape(gap)}</td>"
+                     f"<td>{html.escape(value)}</td></tr>")
+    # a browser opening the page records how many figures decoded (read by scripts/check_report.py)
+    parts.append("</table><script>window.addEventListener('load',function(){var im=document.images,"
+                 "ok=0;for(var i=0;i<im.length;i++){if(im[i].complete&&im[i].naturalWidth>0)ok++;}"
+                 "document.body.setAttribute('data-images-loaded',ok+'/'+im.length);});</script>"
+                 "</body></html>")
+    return write_text_atomic(path, "\n".join(parts))
