@@ -160,6 +160,10 @@ def stiffness_dataset(
             "component": ["x", "y"],
         },
     )
+    if dim == "time":
+        ds["time"].attrs.update(units="s", long_name="probe time t0")
+    ds["site"].attrs.update(units="1", long_name="site index; the site is boundary site + 1")
+    ds["site_boundary"].attrs.update(units="1", long_name="boundary index of the site")
     return ds
 
 
@@ -200,7 +204,7 @@ def run_reaching(
     )
     has = np.asarray(bend.has_bend)
     bend_site = np.where(has, np.asarray(bend.boundary) - 1, -1)
-    ds["bend_site"] = ("time", bend_site.astype(np.int64), {"long_name": "site of the bend point, -1 if none"})
+    ds["bend_site"] = ("time", bend_site.astype(np.int64), {"units": "1", "long_name": "site of the bend point, -1 if none"})
     ds["bend_arc_position"] = ("time", np.where(has, np.asarray(bend.arc_position), -1.0),
                                {"units": "m", "long_name": "rest arc position of the bend, -1 if none"})
     ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "deg"})

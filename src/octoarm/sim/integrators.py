@@ -176,20 +176,26 @@ def rodas4_step(
     return rodas4_stages(acc, t, y, h, matrix, dfdt)
 
 
+def _f64(x) -> Array:
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
 class StepControl(eqx.Module):
     """Adaptive step-size settings (MODEL.md 8 [REC]: rtol 1e-6, atol 1e-9 m and 1e-7 m/s).
 
     ``atol`` is a per-component vector (same shape as the state) or a scalar.
     """
 
-    rtol: float = 1e-6
-    atol: Array | float = 1e-9
-    h_initial: float = 1e-5  # s
-    h_min: float = 1e-12  # s; a smaller accepted step is a failure
-    h_max: float = 1e-2  # s
-    safety: float = 0.9
-    fac_min: float = 0.2
-    fac_max: float = 5.0
+    # float64 array leaves (not Python floats, which jit would treat as constants): another
+    # tolerance, or a default against a configured control, reuses the same compilation
+    rtol: Array = eqx.field(converter=_f64, default=1e-6)
+    atol: Array = eqx.field(converter=_f64, default=1e-9)
+    h_initial: Array = eqx.field(converter=_f64, default=1e-5)  # s
+    h_min: Array = eqx.field(converter=_f64, default=1e-12)  # s; a smaller accepted step is a failure
+    h_max: Array = eqx.field(converter=_f64, default=1e-2)  # s
+    safety: Array = eqx.field(converter=_f64, default=0.9)
+    fac_min: Array = eqx.field(converter=_f64, default=0.2)
+    fac_max: Array = eqx.field(converter=_f64, default=5.0)
     max_steps: int = eqx.field(static=True, default=200_000)
 
 
