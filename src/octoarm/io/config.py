@@ -271,7 +271,7 @@ class SimulationSettings(eqx.Module):
 
     duration_s: float = 1.0
     output_dt_s: float = 0.001
-    rtol: float = StepControl().rtol
+    rtol: float = float(StepControl().rtol)
     atol_position_m: float = POSITION_ATOL_M
     atol_velocity_m_s: float = VELOCITY_ATOL_M_S
 
