@@ -1,5 +1,5 @@
 # octoarm: two entry points that work on a fresh clone.
-#   make reproduce   create .venv, install, run the paper's reaching analysis into out/
+#   make reproduce   create .venv, install, run every study of the paper into out/ (report.html)
 #   make test        create .venv if needed, install, run the test suite
 PYTHON ?= python3
 VENV := .venv
@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml | $(PY)
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(VENV)/bin/octoarm reaching -o out
+	$(VENV)/bin/octoarm reproduce -o out
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -185,11 +185,101 @@ def run_reaching(args: argparse.Namespace) -> int:
     ))
 
 
+def _add_bending_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None,
+                        help="arm configuration (TOML); default: configs/bending.toml's arm")
+    _add_study_arguments(parser, "bending")
+
+
+def run_bending(args: argparse.Namespace) -> int:
+    """``octoarm bending``: the paper's Section IV-B sweep into DIR (netCDF, Figures 4-6, summary)."""
+    from octoarm.experiments.bending import run_bending_study
+
+    cfg = load_config(args.config) if args.config is not None else None
+    return _report_study(run_bending_study(
+        args.output, quick=args.quick, force=args.force, progress=not args.no_progress, config=cfg))
+
+
+def _add_theory_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reaching-dataset", type=Path, default=None,
+                        help="a reaching.nc to compare with; default: run (or reuse) the reaching "
+                        "study in DIR")
+    _add_study_arguments(parser, "theory")
+
+
+def run_theory(args: argparse.Namespace) -> int:
+    """``octoarm theory``: the paper's Section V-B comparison into DIR (netCDF, Figures 11-12, summary)."""
+    from octoarm.experiments.theory import run_theory_study
+
+    return _report_study(run_theory_study(
+        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
+        reaching_dataset=args.reaching_dataset))
+
+
+def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    parser.add_argument("--quick", action="store_true", help="coarse, fast versions of every study")
+    parser.add_argument("--force", action="store_true", help="recompute every study even if current")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def run_reproduce(args: argparse.Namespace) -> int:
+    """``octoarm reproduce``: every study of the paper into DIR, then DIR/report.html."""
+    from octoarm.experiments.reproduce import reproduce
+
+    reproduce(args.output, quick=args.quick, force=args.force, progress=not args.no_progress)
+    return EXIT_OK
+
+
+def _add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reaching-dataset", type=Path, default=None,
+                        help="a reaching.nc whose last time is probed; default: run (or reuse) "
+                        "the reaching study in DIR")
+    _add_study_arguments(parser, "robustness")
+
+
+def run_robustness(args: argparse.Namespace) -> int:
+    """``octoarm robustness``: the paper's Section VI study into DIR (netCDF, Figure 13, summary)."""
+    from octoarm.experiments.robustness import run_robustness_study
+
+    return _report_study(run_robustness_study(
+        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
+        reaching_dataset=args.reaching_dataset))
+
+
+def _add_probe_interval_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reaching-dataset", type=Path, default=None,
+                        help="a reaching.nc whose states are probed; default: simulate the reach")
+    parser.add_argument("--reaching-config", type=Path, default=None,
+                        help="reach to simulate without --reaching-dataset (TOML); default: "
+                        "configs/reaching.toml's content")
+    parser.add_argument("--bending-config", type=Path, default=None,
+                        help="bent arm (TOML); default: configs/bending.toml's content")
+    _add_study_arguments(parser, "probe_interval")
+
+
+def run_probe_interval(args: argparse.Namespace) -> int:
+    """``octoarm probe-interval``: the estimate against dt_probe with its two limits, into DIR."""
+    from octoarm.experiments.probe_interval import run_probe_interval_study
+
+    return _report_study(run_probe_interval_study(
+        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
+        reaching_dataset=args.reaching_dataset,
+        reaching_config=None if args.reaching_config is None else load_config(args.reaching_config),
+        bending_config=None if args.bending_config is None else load_config(args.bending_config)))
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
 #: Every subcommand, in the order ``octoarm --help`` lists them.
 COMMANDS: tuple[Command, ...] = (
+    Command(
+        "reproduce",
+        "every study of the paper (reaching, bending, theory, robustness, probe interval) and report.html",
+        _add_reproduce_arguments,
+        run_reproduce,
+    ),
     Command(
         "simulate",
         "simulate one configuration and write the run as netCDF",
@@ -207,6 +297,32 @@ COMMANDS: tuple[Command, ...] = (
         "the paper's reaching study: stiffness ellipses at every site and time (Figs. 1-3)",
         _add_reaching_arguments,
         run_reaching,
+    ),
+    Command(
+        "bending",
+        "the paper's bending sweep: steady bends from -63 to +63 deg, ellipses at every site (Figs. 4-6)",
+        _add_bending_arguments,
+        run_bending,
+    ),
+    Command(
+        "theory",
+        "the paper's analytic models against the simulated stiffness at the end of reaching (Figs. 11-12)",
+        _add_theory_arguments,
+        run_theory,
+    ),
+    Command(
+        "robustness",
+        "the paper's robustness check: tangential stiffness at 0.1 N vs 0.01 N per segment, and "
+        "force and probe-interval sweeps (Fig. 13)",
+        _add_robustness_arguments,
+        run_robustness,
+    ),
+    Command(
+        "probe-interval",
+        "the stiffness estimate against the probe interval, with its instantaneous and relaxed "
+        "limits (issue 5)",
+        _add_probe_interval_arguments,
+        run_probe_interval,
     ),
 )
 

@@ -12,13 +12,37 @@ of the very same probe computation, and the least-squares fit becomes exact:
     K_lin = - J_F J_x^-1
 
 Two forward-mode directional derivatives (force along x and along y) through
-the probe run give J_x and J_F without any fitting error (``jax.linearize``
-of the batched probe run: one primal pass, two tangents). The finite
+the probe run give J_x and J_F without any fitting error. The finite
 estimate converges to K_lin at second order in F_ext (the probe directions
 come in opposite pairs; tests/test_stiffness_linear.py).
+
+Which estimator this is the limit of. For the arm with
+``OctopusArmModel.shared_jacobian`` (the default), the pushed copies of a
+probe reuse the unpushed copy's Rodas4 matrix W_n = I/(h gamma) - J(y_n) at
+every step (:func:`octoarm.sim.integrators.integrate_fixed_shared`). W_n
+does not depend on the force, so the tangent of a pushed copy with respect
+to the force is the linear recursion, per step n and stage i (Rodas4
+coefficients a, c of :mod:`octoarm.sim.integrators`),
+
+    du_i  = dy_n + sum_j a_ij dk_j
+    dk_i  = W_n^-1 [ J_f(u_i) du_i + b(u_i) + sum_j c_ij dk_j / h ]
+    dy_n+1 = dy_n + sum_j a_6j dk_j + dk_6,     dy_0 = 0
+
+with u_i the unpushed copy's stage points, J_f(u_i) du_i the directional
+derivative of the vector field there and b(u_i) = (0, d acc / d load . dload)
+the force's direct effect. :func:`linear_response_stiffness` evaluates this
+recursion directly: one unpushed primal run per time, the 2 S tangents of its
+S sites batched as columns of one array, every time of a chunk ``vmap``-ed in
+one compiled call, and W_n^-1 applied as a dense matrix product. No pushed
+primal copy is run (at zero force it equals the unpushed one). Other models,
+and the arm with ``shared_jacobian=False`` (where the exact per-copy matrix
+does depend on the force), go through ``jax.linearize`` of the model's own
+``run_batch``, which gives the limit of whatever that method computes.
 """
 
 from __future__ import annotations
+
+import math
 
 import equinox as eqx
 import jax
@@ -26,8 +50,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.stiffness.interface import ProbeableModel
+from octoarm.model.forces import acceleration
+from octoarm.model.posture import ArmState
+from octoarm.sim import integrators
+from octoarm.sim.schedules import ConstantActivation
+from octoarm.sim.simulate import arm_acceleration_fn, arm_jacobian_fn
+from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.probe import DEFAULT_DURATION_S, check_sites
+
+DEFAULT_TIME_CHUNK = 25  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
 
 
 class LinearResponse(eqx.Module):
@@ -42,8 +73,15 @@ class LinearResponse(eqx.Module):
         return self.K[..., variant, :, :]
 
 
+def _stiffness_from_response(j_x, j_f):
+    """K = -J_F J_x^-1 for J_x (..., 2, 2) and J_F (..., V, 2, 2)."""
+    return -jnp.einsum("...vij,...jk->...vik", j_f, jnp.linalg.inv(j_x))
+
+
 @eqx.filter_jit
 def _linear_one_time(model: ProbeableModel, state, activation, sites, duration_s):
+    """Generic path: ``jax.linearize`` of the model's batched probe run at one time."""
+
     def outputs(forces):
         loads = jax.vmap(model.point_load)(sites, forces)
         _, ends = model.run_batch(state, activation, loads, duration_s)
@@ -59,29 +97,173 @@ def _linear_one_time(model: ProbeableModel, state, activation, sites, duration_s
     dx, df = jax.vmap(lambda d: push(jnp.broadcast_to(d, zeros.shape)))(unit)  # (2, S, 2), (2, S, V, 2)
     j_x = jnp.moveaxis(dx, 0, -1)  # (S, 2, 2)
     j_f = jnp.moveaxis(df, 0, -1)  # (S, V, 2, 2)
-    k = -jnp.einsum("svij,sjk->svik", j_f, jnp.linalg.inv(j_x))
-    return j_x, j_f, k
+    return j_x, j_f
+
+
+def _lu_inverse(lu) -> Array:
+    """A^-1 from the LAPACK factors (lu, pivots) of ``jax.scipy.linalg.lu_factor`` (P A = L U).
+
+    Forward and back substitution on the identity, one row per ``fori_loop``
+    iteration, in plain XLA operations: LAPACK's multi-right-hand-side
+    triangular solve (``lu_solve`` of an identity) ran 50-100 times slower on
+    the shared 2-core machine (OpenBLAS threads spinning against other
+    processes), and the inverse is then applied to every tangent column as
+    one matrix product.
+    """
+    factors, pivots = lu
+    n = factors.shape[0]
+    eye = jnp.eye(n, dtype=factors.dtype)
+    lower = jnp.tril(factors, -1)
+    upper = jnp.triu(factors)
+    # P: apply LAPACK's row interchanges (row i swapped with pivots[i], in order) to I
+    perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
+    p_eye = eye[perm]
+
+    def forward(i, x):  # L x = P, L unit lower: x_i = p_i - L_i x
+        return x.at[i].set(p_eye[i] - lower[i] @ x)
+
+    def backward(j, x):  # U z = x, row i = n - 1 - j
+        i = n - 1 - j
+        return x.at[i].set((x[i] - upper[i] @ x + upper[i, i] * x[i]) / upper[i, i])
+
+    x = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(factors))
+    return jax.lax.fori_loop(0, n, backward, x)
+
+
+def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, sites, duration_s):
+    """The shared-matrix tangent recursion of the module docstring at one time: (J_x, J_F)."""
+    params = model.params
+    shape = params.rest_positions.shape
+    n = params.rest_positions.size
+    n_s = sites.shape[0]
+    schedule = ConstantActivation(activation)
+    acc_ref = arm_acceleration_fn(params, schedule, None)
+    jac = arm_jacobian_fn(params, schedule, None)
+    h = duration_s / model.probe_steps
+    zero_load = model.zero_load()
+
+    # tangent columns: site s pushed along x (column 2 s) and along y (column 2 s + 1)
+    col_site = jnp.repeat(sites, 2)
+    col_dir = jnp.tile(jnp.eye(2, dtype=jnp.float64), (n_s, 1))
+    dloads = jax.vmap(model.point_load)(col_site, col_dir)  # (C, N+1, 2, 2)
+
+    def acc_flat(q, v, load):
+        return acceleration(params, q.reshape(shape), v.reshape(shape), activation, load).ravel()
+
+    def field_tangent(u, du):
+        def one(du_col, dload):
+            return jax.jvp(acc_flat, (u[:n], u[n:], zero_load), (du_col[:n], du_col[n:], dload))[1]
+
+        dacc = jax.vmap(one)(du, dloads)
+        return jnp.concatenate([du[:, n:], dacc], axis=1)
+
+    a_mat = jnp.asarray(integrators._A_MAT)
+    c_mat = jnp.asarray(integrators._C_MAT)
+
+    def step(carry, _):
+        y, dy = carry
+        matrix = integrators.rosenbrock_matrix(acc_ref, 0.0, y, h, jac)
+        w_inv = _lu_inverse(matrix.lu)
+        alpha = matrix.alpha
+        # W^-1 of the full stage system applied to columns r = (r_q, r_v):
+        # k_v = W^-1 (r_v + A_q r_q / alpha), k_q = (r_q + k_v) / alpha
+        w_q = w_inv @ matrix.a_q / alpha
+
+        def solve_cols(r):
+            k_v = r[:, n:] @ w_inv.T + r[:, :n] @ w_q.T
+            return jnp.concatenate([(r[:, :n] + k_v) / alpha, k_v], axis=1)
+
+        def stage(i, carry):
+            ks, dks = carry
+            u = y + a_mat[i] @ ks
+            du = dy + jnp.einsum("j,jcm->cm", a_mat[i], dks)
+            field = jnp.concatenate([u[n:], acc_ref(0.0, u[:n], u[n:])])
+            r = field + (c_mat[i] @ ks) / h  # autonomous: no df/dt term
+            dr = field_tangent(u, du) + jnp.einsum("j,jcm->cm", c_mat[i], dks) / h
+            return ks.at[i].set(matrix.solve(r)), dks.at[i].set(solve_cols(dr))
+
+        ks0 = jnp.zeros((6, 2 * n), dtype=y.dtype)
+        dks0 = jnp.zeros((6,) + dy.shape, dtype=y.dtype)
+        ks, dks = jax.lax.fori_loop(0, 6, stage, (ks0, dks0))
+        y_new = y + a_mat[5] @ ks + ks[5]
+        dy_new = dy + jnp.einsum("j,jcm->cm", a_mat[5], dks) + dks[5]
+        return (y_new, dy_new), None
+
+    y0 = state.flat()
+    dy0 = jnp.zeros((2 * n_s, 2 * n), dtype=y0.dtype)
+    (y_end, dy_end), _ = jax.lax.scan(step, (y0, dy0), None, length=model.probe_steps)
+
+    end = ArmState.from_flat(y_end, shape)
+    d_end = ArmState.from_flat(dy_end, shape)  # batched over the columns
+
+    def outputs(s, d_state, dload):
+        def f(st, load):
+            return model.site_point(st, s), model.static_site_force_variants(st, activation, load, s)
+
+        return jax.jvp(f, (end, zero_load), (d_state, dload))[1]
+
+    dx, df = jax.vmap(outputs)(col_site, d_end, dloads)  # (C, 2), (C, V, 2)
+    j_x = jnp.moveaxis(dx.reshape(n_s, 2, 2), 1, -1)  # [site, component, force direction]
+    j_f = jnp.moveaxis(df.reshape(n_s, 2, df.shape[1], 2), 1, -1)
+    return j_x, j_f
+
+
+@eqx.filter_jit
+def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sites, duration_s):
+    """The arm's fast path for a chunk of times (leading axis), one compiled call."""
+    return jax.vmap(lambda st, act: _arm_tangent_probe(model, st, act, sites, duration_s))(
+        states, activations
+    )
+
+
+def _take(tree, index):
+    return jax.tree_util.tree_map(lambda a: a[index], tree)
 
 
 def linear_response_stiffness(
-    model: ProbeableModel, states, activations, sites, duration_s: float = DEFAULT_DURATION_S
+    model: ProbeableModel,
+    states,
+    activations,
+    sites,
+    duration_s: float = DEFAULT_DURATION_S,
+    *,
+    time_chunk: int = DEFAULT_TIME_CHUNK,
 ) -> LinearResponse:
     """The F_ext -> 0 limit of the perturbation estimate at every (time, site), exactly.
 
     Same arguments as :func:`octoarm.stiffness.probe.probe` (states and
-    activations with a leading time axis); ``duration_s`` is dt_probe (s).
-    One compiled function serves every time.
+    activations with a leading time axis T; ``sites`` integer indices);
+    ``duration_s`` is dt_probe (s), a traced value (a new interval does not
+    recompile). For an :class:`OctopusArmModel` with ``shared_jacobian``
+    (the default) the tangent recursion of the module docstring runs
+    ``time_chunk`` times per compiled call (the last chunk padded); any
+    other model goes through ``jax.linearize`` of its ``run_batch``, one
+    time per call. Returns :class:`LinearResponse`: J_x (m/N), J_F (N/N) and
+    K = -J_F J_x^-1 (N/m) for every static-force variant of the model.
     """
     sites_np = check_sites(model, sites)
-    if not (np.isfinite(duration_s) and duration_s > 0):
+    try:
+        dur_value = float(duration_s)
+    except (TypeError, ValueError):
+        dur_value = math.nan
+    if not (math.isfinite(dur_value) and dur_value > 0):
         raise ValueError(f"duration_s must be a finite number > 0, got {duration_s!r}")
+    if not (isinstance(time_chunk, (int, np.integer)) and time_chunk >= 1):
+        raise ValueError(f"time_chunk must be an integer >= 1, got {time_chunk!r}")
     n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
-    dur = jnp.asarray(duration_s, dtype=jnp.float64)
+    dur = jnp.asarray(dur_value, dtype=jnp.float64)
     sites_j = jnp.asarray(sites_np)
     outs = []
-    for i in range(n_t):
-        state = jax.tree_util.tree_map(lambda a: a[i], states)
-        act = jax.tree_util.tree_map(lambda a: a[i], activations)
-        outs.append([np.asarray(r) for r in _linear_one_time(model, state, act, sites_j, dur)])
-    j_x, j_f, k = (jnp.asarray(np.stack([o[j] for o in outs])) for j in range(3))
-    return LinearResponse(j_x, j_f, k)
+    if isinstance(model, OctopusArmModel) and model.shared_jacobian:
+        chunk = min(int(time_chunk), n_t)
+        for start in range(0, n_t, chunk):
+            idx = jnp.asarray(np.arange(start, start + chunk).clip(max=n_t - 1))
+            res = _arm_linear_times(model, _take(states, idx), _take(activations, idx), sites_j, dur)
+            m = min(chunk, n_t - start)
+            outs.append([np.asarray(r)[:m] for r in res])
+    else:
+        for i in range(n_t):
+            res = _linear_one_time(model, _take(states, i), _take(activations, i), sites_j, dur)
+            outs.append([np.asarray(r)[None] for r in res])
+    j_x, j_f = (jnp.asarray(np.concatenate([o[j] for o in outs])) for j in range(2))
+    return LinearResponse(j_x, j_f, _stiffness_from_response(j_x, j_f))

@@ -1,0 +1,144 @@
+"""Exact-limit benchmark: the small-force limit of the whole reaching map against the 16-direction estimator.
+
+Run: ``.venv/bin/python benchmarks/bench_limits.py``.
+
+1. Simulates the reach (default configuration) and keeps the state at 100
+   times 0, 0.015, ..., 1.485 s (as ``bench_probes.py``; timed apart).
+2. The exact small-force limit (:func:`octoarm.stiffness.linear.linear_response_stiffness`,
+   2 forward-mode tangents per site through the shared-matrix probe run) for
+   the 100 times x 20 sites: a first call on one chunk of times (compilation
+   included), then the whole map, timed after compilation.
+3. The 16-direction estimator (:func:`octoarm.stiffness.probe.measure_stiffness`,
+   17 runs per site) on the same states in the same run: a first call on one
+   time (compilation), then the whole map.
+4. The instantaneous and relaxed limits (:mod:`octoarm.stiffness.limits`) of the
+   same map, first call on one time, then the whole map.
+5. Agreement: the largest relative difference between the small-force limit
+   and the 16-direction estimate at F_ext = 0.01 N (O(F_ext^2)) over the sites
+   whose muscles are activated (mean activation > 0.5; an unactivated site's
+   stiffness is near zero and its relative difference meaningless). The largest
+   differences are at the thin tip just after the wave has activated it, where
+   0.01 N is beyond the linear range (the 16-direction fit's minor-eigenvalue
+   error is 60-140 % there); the table gives the 99th percentile and the median
+   too.
+
+Prints the machine, the load average (the machine may be shared) and a
+Markdown table; writes ``benchmarks/results/limits.json``, or
+``limits_openblas<N>.json`` when run with ``OPENBLAS_NUM_THREADS=<N>`` set: on
+a shared machine OpenBLAS's threads spin against other processes and the
+estimator's multi-right-hand-side triangular solves (LAPACK, one per stage
+for every pushed copy) slow down several-fold; the small-force limit applies
+its stage inverse as a matrix product in XLA and is barely affected.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import octoarm
+from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG, site_activation
+from octoarm.io.config import build_control, build_run, parse_config
+from octoarm.model.posture import ArmState
+from octoarm.sim.simulate import simulate
+from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
+from octoarm.stiffness.linear import DEFAULT_TIME_CHUNK, linear_response_stiffness
+from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
+
+N_TIMES = 100
+ACTIVE = 0.5
+
+
+def _take(states, acts, idx):
+    return ArmState(states.positions[idx], states.velocities[idx]), acts[idx]
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    jax.block_until_ready(jax.tree_util.tree_leaves(out))
+    return out, time.perf_counter() - t0
+
+
+def main():
+    threads = os.environ.get("OPENBLAS_NUM_THREADS")
+    load = os.getloadavg()
+    print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
+          f"{os.cpu_count()} cores, load average {load[0]:.1f}")
+    cfg = parse_config(REACHING_DEFAULT_CONFIG)
+    params, state0, schedule, _ = build_run(cfg)
+    times = np.round(0.015 * np.arange(N_TIMES), 12)
+    t0 = time.perf_counter()
+    traj = simulate(params, state0, schedule, times, control=build_control(cfg, params))
+    sim_wall = time.perf_counter() - t0
+    print(f"nominal reach to {times[-1]} s: {sim_wall:.1f} s")
+    states = ArmState(traj.positions, traj.velocities)
+    acts = traj.activations
+    model = OctopusArmModel(params)
+    sites = np.arange(model.n_sites)
+    chunk = np.arange(DEFAULT_TIME_CHUNK)
+
+    _, lin_first = _timed(lambda: linear_response_stiffness(model, *_take(states, acts, chunk), sites))
+    lin, lin_warm = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
+    print(f"small-force limit map: first call ({chunk.size} times) {lin_first:.1f} s, "
+          f"whole map {lin_warm:.2f} s")
+
+    settings = ProbeSettings()
+    one = np.arange(1)
+    _, est_first = _timed(lambda: measure_stiffness(model, *_take(states, acts, one), sites, settings,
+                                                    progress=False).K)
+    est, est_warm = _timed(lambda: measure_stiffness(model, states, acts, sites, settings,
+                                                     progress=False))
+    print(f"16-direction estimator: first call (1 time) {est_first:.1f} s, whole map {est_warm:.1f} s")
+
+    _, inst_first = _timed(lambda: instantaneous_limit(model, *_take(states, acts, one), sites).K)
+    _, inst_warm = _timed(lambda: instantaneous_limit(model, states, acts, sites).K)
+    _, rel_first = _timed(lambda: relaxed_limit(model, *_take(states, acts, one), sites).K)
+    _, rel_warm = _timed(lambda: relaxed_limit(model, states, acts, sites).K)
+
+    active = site_activation(params, np.asarray(acts)) > ACTIVE
+    k_lin = np.asarray(lin.stiffness())
+    k_est = np.asarray(est.K)
+    scale = np.abs(k_lin).max(axis=(-1, -2))
+    diff = np.abs(k_est - k_lin).max(axis=(-1, -2)) / scale
+    worst = np.unravel_index(np.argmax(np.where(active, diff, -1.0)), diff.shape)
+    rows = {
+        "map_times": N_TIMES,
+        "map_sites": int(sites.size),
+        "small_force_limit_first_call_s": lin_first,
+        "small_force_limit_map_s": lin_warm,
+        "estimator_16_directions_first_call_s": est_first,
+        "estimator_16_directions_map_s": est_warm,
+        "speedup_small_force_vs_estimator": est_warm / lin_warm,
+        "instantaneous_limit_first_call_s": inst_first,
+        "instantaneous_limit_map_s": inst_warm,
+        "relaxed_limit_first_call_s": rel_first,
+        "relaxed_limit_map_s": rel_warm,
+        "max_relative_K_difference_active_sites": float(diff[active].max()),
+        "max_difference_at_time_s": float(times[worst[0]]),
+        "max_difference_at_site": int(sites[worst[1]]),
+        "p99_relative_K_difference_active_sites": float(np.percentile(diff[active], 99)),
+        "median_relative_K_difference_active_sites": float(np.median(diff[active])),
+        "nominal_simulation_s": sim_wall,
+        "load_average_1min_at_start": load[0],
+        "load_average_1min_at_end": os.getloadavg()[0],
+        "openblas_num_threads": threads or "unset",
+    }
+    out = Path(__file__).with_name("results")
+    out.mkdir(exist_ok=True)
+    name = "limits.json" if threads is None else f"limits_openblas{threads}.json"
+    (out / name).write_text(json.dumps(rows, indent=2))
+    print("\n| quantity | value |\n|---|---|")
+    for k, v in rows.items():
+        print(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
+
+
+if __name__ == "__main__":
+    main()

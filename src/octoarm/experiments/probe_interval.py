@@ -1,0 +1,605 @@
+"""The probe-interval study (issue 5): how the paper's stiffness estimate depends on dt_probe.
+
+The paper approximates K = -dF_static/dx (STIFFNESS.md 1) by pushing a site
+with a finite force for a finite interval and fitting 16 directions
+(STIFFNESS.md 2), and does not state its interval. This study measures, at a
+few states of the reaching motion and of a bent arm, the estimate against
+the interval, from far below the arm's fastest time scales to far beyond its
+slowest, together with the exact quantities it approximates:
+
+* the *small-force estimate* (:mod:`octoarm.stiffness.linear`): the
+  F_ext -> 0 limit of the estimate at each interval, exact;
+* the *finite estimate*: the paper's 16-direction fit at F_ext = 0.01 N, at
+  the intervals where it is cheap. It differs from the small-force estimate
+  by O(F_ext^2): on the reach at 2 ms, below 5e-3 relative at boundaries 1-16 and
+  1e-5 at the median, but up to order one on the thin last four (17-20)
+  just after the wave activates them, where 0.01 N is beyond the linear
+  range (benchmarks/bench_limits.py; the paper's Section VI sees the same at
+  0.1 N);
+* the *instantaneous limit* (dt -> 0) and the *relaxed limit* (dt -> infinity:
+  the rest of the arm in static equilibrium), :mod:`octoarm.stiffness.limits`.
+
+Both static-force definitions (``StaticPressureLoad``) are reported: under
+``WITH_EXTERNAL`` (the spec's literal definition and the default) the
+estimate diverges as dt -> 0, K ~ C / dt^2, so its instantaneous limit is
+the coefficient C (stored, and drawn as the asymptote C / dt^2); under
+``CONFIGURATION_ONLY`` it converges to a finite K_inst.
+
+Cases: the reaching motion at 0.3, 0.6 and 1.5 s (from the reaching study's
+dataset when given, else simulated here; ``--quick``: 0.6 and 1.5 s only,
+two sites, five intervals), and (not with ``--quick``) the bent arm of
+``configs/bending.toml`` (square segments, dorsal 0.33, ventral 0.3,
+transverse 0.5): simulated for 1 s from straight, then taken to the static
+equilibrium it is swaying towards (:func:`octoarm.model.equilibrium.solve_equilibrium`),
+so that a long probe settles there and the relaxed limit is what it tends to.
+
+Probe runs up to 2 ms use the estimator's 16 Rodas4 steps (the reaching
+study's); longer ones use ``long_probe_steps`` (64; at the reach's end state
+the small-force estimate then differs from 128 steps by < 1e-3 relative at
+every interval, and the L-stable method settles exactly on the static
+response; ``--quick``: 16 steps throughout). During the motion (0.3, 0.6 s)
+a probe longer than ~10 ms is no longer about the state at t0: with the
+activation frozen the unpushed arm itself moves far, the fixed-step runs are
+not converged there and may diverge (``small_force_valid`` False); the
+relaxed limit does not exist there either (``relaxed_singular``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from tqdm.auto import tqdm
+
+from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
+from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
+from octoarm.io.netcdf import read_config, read_dataset
+from octoarm.model import geometry
+from octoarm.model.equilibrium import solve_equilibrium
+from octoarm.model.params import ArmParams
+from octoarm.model.posture import ArmState
+from octoarm.sim.simulate import simulate
+from octoarm.stiffness.ellipse import ellipse_metrics
+from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
+from octoarm.stiffness.linear import linear_response_stiffness
+from octoarm.stiffness.probe import (
+    DEFAULT_DIRECTIONS,
+    DEFAULT_DURATION_S,
+    DEFAULT_FORCE_N,
+    ProbeSettings,
+    measure_stiffness,
+    stiffness_field,
+)
+
+NAME = "probe_interval"
+#: The estimator's probe steps (OctopusArmModel.probe_steps, ReachingSettings.probe_steps).
+SHORT_PROBE_STEPS = 16
+CONFIG_SECTIONS = ("arm", "muscle", "initial", "activation", "simulation")
+#: A distance of the estimate to a limit counts as "within" below this (relative).
+WITHIN = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeIntervalSettings:
+    """Settings of the probe-interval study.
+
+    ``intervals_s``: dt_probe values of the small-force estimate (s).
+    ``finite_intervals_s``: those of the 16-direction estimate at ``force_n``
+    (N). ``reaching_times_s``: states of the reach (the nearest saved time of
+    a given dataset). ``site_fractions``: sites at these fractions of the arm
+    (boundary round(f N), at least 1). ``long_probe_steps``: fixed Rodas4
+    steps of probes longer than 2 ms (16 below). ``include_bent_arm``: add
+    the bent-arm case (a second arm: its own compilations, a simulation and a
+    Newton solve). ``bend_settle_s``: how long the bent arm is simulated
+    before its equilibrium is solved for (s).
+    """
+
+    intervals_s: tuple[float, ...] = (1e-7, 1e-6, 1e-5, 1e-4, 3e-4, 1e-3, 2e-3, 1e-2, 3e-2, 0.1,
+                                      1.0, 10.0, 100.0)
+    finite_intervals_s: tuple[float, ...] = (1e-6, 1e-4, 1e-3, 2e-3)
+    reaching_times_s: tuple[float, ...] = (0.3, 0.6, 1.5)
+    site_fractions: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
+    force_n: float = DEFAULT_FORCE_N
+    long_probe_steps: int = 64
+    include_bent_arm: bool = True
+    bend_settle_s: float = 1.0
+
+    def __post_init__(self):
+        for name in ("intervals_s", "finite_intervals_s"):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.ndim != 1 or v.size < 1 or not np.all(np.isfinite(v) & (v > 0)) or np.any(np.diff(v) <= 0):
+                raise ValueError(f"{name} must be positive, finite and increasing, got {v.tolist()}")
+        if not set(self.finite_intervals_s) <= set(self.intervals_s):
+            raise ValueError(f"finite_intervals_s {self.finite_intervals_s} must be among intervals_s")
+        if DEFAULT_DURATION_S not in self.finite_intervals_s:
+            raise ValueError(f"finite_intervals_s must include the default {DEFAULT_DURATION_S} s")
+        f = np.asarray(self.site_fractions, dtype=np.float64)
+        if f.size < 1 or not np.all((f > 0) & (f <= 1)):
+            raise ValueError(f"site_fractions must lie in (0, 1], got {f.tolist()}")
+        if not (math.isfinite(self.force_n) and self.force_n > 0):
+            raise ValueError(f"force_n must be a finite number > 0, got {self.force_n!r}")
+        if self.long_probe_steps < SHORT_PROBE_STEPS:
+            raise ValueError(f"long_probe_steps must be >= {SHORT_PROBE_STEPS}, got {self.long_probe_steps}")
+        if not self.bend_settle_s > 0:
+            raise ValueError(f"bend_settle_s must be > 0, got {self.bend_settle_s!r}")
+
+    def probe_steps(self, interval_s: float) -> int:
+        """Fixed Rodas4 steps of a probe of ``interval_s`` (s)."""
+        return SHORT_PROBE_STEPS if interval_s <= DEFAULT_DURATION_S else self.long_probe_steps
+
+
+QUICK_SETTINGS = ProbeIntervalSettings(
+    intervals_s=(1e-6, 1e-4, 2e-3, 0.1, 10.0),
+    finite_intervals_s=(2e-3,),
+    reaching_times_s=(0.6, 1.5),
+    site_fractions=(0.3, 0.7),
+    long_probe_steps=SHORT_PROBE_STEPS,
+    include_bent_arm=False,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeCase:
+    """One probed state: its name, arm, state at rest or in motion, and activation."""
+
+    name: str
+    description: str
+    params: ArmParams
+    state: ArmState
+    activation: np.ndarray
+    time_s: float
+
+
+def site_indices(n_segments: int, fractions) -> np.ndarray:
+    """Probe sites (boundary - 1) at the given fractions of the arm: boundary max(1, round(f N))."""
+    boundaries = np.maximum(1, np.rint(np.asarray(fractions) * n_segments)).astype(np.int64)
+    return np.unique(np.minimum(boundaries, n_segments)) - 1
+
+
+def _default_reaching_config(quick: bool) -> SimulationConfig:
+    from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG, REACHING_QUICK_RTOL
+
+    cfg = parse_config(REACHING_DEFAULT_CONFIG)
+    if quick:
+        d = cfg.to_dict()
+        cfg = parse_config({**d, "simulation": {**d["simulation"], "rtol": REACHING_QUICK_RTOL}})
+    return cfg
+
+
+def _default_bending_config() -> SimulationConfig:
+    from octoarm.experiments.bending import BENDING_DEFAULT_CONFIG
+
+    return parse_config(BENDING_DEFAULT_CONFIG)
+
+
+def reaching_config_of(dataset: xr.Dataset) -> SimulationConfig:
+    """The simulation configuration a reaching dataset was written from (its ``config_toml``)."""
+    stored = read_config(dataset)
+    missing = [s for s in ("arm", "activation") if s not in stored]
+    if missing:
+        raise ValueError(f"the reaching dataset carries no configuration (missing {missing})")
+    return parse_config({k: v for k, v in stored.items() if k in CONFIG_SECTIONS})
+
+
+def reaching_cases(times_s, *, dataset: xr.Dataset | None = None,
+                   config: SimulationConfig | None = None, progress: bool = True) -> list[ProbeCase]:
+    """States of the reach at ``times_s`` (s): from ``dataset`` (nearest saved time; variables
+    positions, velocities, activations) or simulated from ``config``."""
+    if dataset is not None:
+        cfg = reaching_config_of(dataset)
+        params, *_ = build_run(cfg)
+        saved = dataset["time"].values
+        cases = []
+        for t in times_s:
+            i = int(np.argmin(np.abs(saved - t)))
+            state = ArmState(jnp.asarray(dataset["positions"].values[i]),
+                             jnp.asarray(dataset["velocities"].values[i]))
+            cases.append(ProbeCase(f"reach_{saved[i]:.3g}s", f"reach, t = {saved[i]:.3g} s", params,
+                                   state, np.asarray(dataset["activations"].values[i]), float(saved[i])))
+        return cases
+    cfg = config if config is not None else _default_reaching_config(False)
+    params, state0, schedule, _ = build_run(cfg)
+    out_times = np.unique(np.concatenate([[0.0], np.asarray(times_s, dtype=np.float64)]))
+    traj = simulate(params, state0, schedule, out_times, control=build_control(cfg, params),
+                    progress=progress)
+    cases = []
+    for t in times_s:
+        i = int(np.argmin(np.abs(out_times - t)))
+        cases.append(ProbeCase(f"reach_{t:.3g}s", f"reach, t = {t:.3g} s", params,
+                               traj.state_at(i), np.asarray(traj.activations[i]), float(t)))
+    return cases
+
+
+def bent_case(config: SimulationConfig, settle_s: float, *, progress: bool = True) -> ProbeCase:
+    """The bent arm: simulated for ``settle_s`` (s) from ``config``'s initial state under its
+    constant activations, then solved to the static equilibrium it is approaching."""
+    params, state0, schedule, _ = build_run(config)
+    traj = simulate(params, state0, schedule, np.array([0.0, settle_s]),
+                    control=build_control(config, params), progress=progress)
+    act = np.asarray(traj.activations[-1])
+    eq = solve_equilibrium(params, act, traj.positions[-1])
+    state = ArmState(eq.positions, jnp.zeros_like(eq.positions))
+    return ProbeCase("bent_equilibrium", "bent arm, static equilibrium", params, state, act,
+                     float(settle_s))
+
+
+def _metrics(K, tangent):
+    """(tangential stiffness N/m, size (N/m)^2, orientation deg, delta orientation deg) of K."""
+    em = ellipse_metrics(jnp.asarray(K), jnp.asarray(tangent))
+    return (np.asarray(em.tangential_stiffness), np.asarray(em.size),
+            np.asarray(em.orientation_deg), np.asarray(em.delta_orientation_deg))
+
+
+METRICS = ("tangential_stiffness", "size", "orientation", "delta_orientation")
+METRIC_ATTRS = {
+    "tangential_stiffness": {"units": "N/m", "long_name": "t^T K t, t the local arm tangent"},
+    "size": {"units": "(N/m)^2", "long_name": "ellipse area pi eig_major eig_minor"},
+    "orientation": {"units": "deg", "long_name": "angle of the major axis from +x"},
+    "delta_orientation": {"units": "deg", "long_name": "major axis minus local tangent, in (-90, 90]"},
+}
+
+
+def _case_results(case: ProbeCase, settings: ProbeIntervalSettings, sites: np.ndarray, bar) -> dict:
+    """Every estimate and limit at one case, as NumPy arrays (variants in model.static_variants order)."""
+    model = OctopusArmModel(case.params)
+    states = ArmState(case.state.positions[None], case.state.velocities[None])
+    acts = jnp.asarray(case.activation)[None]
+    tangent = np.asarray(geometry.boundary_tangents(case.state.positions))[sites + 1]
+    out = {"tangent": tangent, "variants": [v.value for v in model.static_variants]}
+
+    small = []
+    for dt in settings.intervals_s:
+        m = OctopusArmModel(case.params, probe_steps=settings.probe_steps(dt))
+        small.append(np.asarray(linear_response_stiffness(m, states, acts, sites, dt).K[0]))
+        bar.update(1)
+    out["small_K"] = np.stack(small, axis=-3)  # (S, V, I, 2, 2)
+
+    finite, err_major = [], []
+    for dt in settings.finite_intervals_s:
+        m = OctopusArmModel(case.params, probe_steps=settings.probe_steps(dt))
+        # one time per compiled call: chunk = this time's pushed copies, no padded copies
+        probe = ProbeSettings(force_n=settings.force_n, duration_s=dt,
+                              chunk_size=sites.size * DEFAULT_DIRECTIONS)
+        field = measure_stiffness(m, states, acts, sites, probe, progress=False)
+        fits = [stiffness_field(field.probes, variant=v) for v in range(len(out["variants"]))]
+        finite.append(np.stack([np.asarray(f.K[0]) for f in fits], axis=1))  # (S, V, 2, 2)
+        err_major.append(np.stack([np.asarray(f.fit.eig_error_major[0]) for f in fits], axis=1))
+        bar.update(1)
+    out["finite_K"] = np.stack(finite, axis=-3)
+    out["finite_eig_error_major"] = np.stack(err_major, axis=-1)
+
+    inst = instantaneous_limit(model, states, acts, sites)
+    out["inst_K"] = np.asarray(inst.K_displacement[0])  # (S, V, 2, 2)
+    out["inst_finite"] = np.asarray(inst.finite[0])
+    out["inst_divergence"] = np.asarray(inst.divergence[0])
+    rel = relaxed_limit(model, states, acts, sites)
+    out["rel_K"] = np.asarray(rel.K[0])
+    out["rel_singular"] = np.asarray(rel.singular[0])
+    out["rel_stable"] = bool(rel.stable[0])
+    out["rel_min_eig"] = float(rel.hessian_eigenvalues[0, 0])
+    out["rel_max_eig"] = float(rel.hessian_eigenvalues[0, -1])
+    out["rel_residual"] = float(rel.equilibrium_residual[0])
+    bar.update(1)
+    return out
+
+
+def _finite_or_zero(values, valid):
+    return np.where(valid, values, 0.0)
+
+
+def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalSettings, *,
+                           progress: bool = True) -> xr.Dataset:
+    """Compute every estimate and limit at every case and return the study's Dataset.
+
+    Dims: case, site, static_pressure_load (the two static-force
+    definitions), probe_interval_s, finite_probe_interval_s, row, col.
+    Values that do not exist (the relaxed limit where ``relaxed_singular``,
+    the WITH_EXTERNAL instantaneous limit) are stored as 0 and flagged, so
+    that the file holds only finite numbers.
+    """
+    n_segments = {c.params.n_segments for c in cases}
+    if len(n_segments) != 1:
+        raise ValueError(f"every case must have the same number of segments, got {sorted(n_segments)}")
+    sites = site_indices(n_segments.pop(), settings.site_fractions)
+    n_steps = len(cases) * (len(settings.intervals_s) + len(settings.finite_intervals_s) + 1)
+    with tqdm(total=n_steps, unit="probe set", delay=3.0, disable=not progress) as bar:
+        res = [_case_results(c, settings, sites, bar) for c in cases]
+    variants = res[0]["variants"]
+
+    def stack(key):
+        return np.stack([r[key] for r in res])
+
+    tangent = stack("tangent")  # (C, S, 2)
+    t_b = tangent[:, :, None, None, :]
+    data = {}
+    for prefix, key, dim in (("small_force", "small_K", "probe_interval_s"),
+                             ("finite", "finite_K", "finite_probe_interval_s")):
+        K = stack(key)  # (C, S, V, I, 2, 2)
+        dims = ("case", "site", "static_pressure_load", dim)
+        valid = np.all(np.isfinite(K), axis=(-1, -2))
+        for name, values in zip(METRICS, _metrics(np.where(valid[..., None, None], K, 0.0), t_b)):
+            data[f"{prefix}_{name}"] = (dims, _finite_or_zero(values, valid), METRIC_ATTRS[name])
+        data[f"{prefix}_K"] = (dims + ("row", "col"), _finite_or_zero(K, valid[..., None, None]),
+                               {"units": "N/m", "long_name": "-dF_static = K dx"})
+        data[f"{prefix}_valid"] = (dims, valid, {"long_name": "the probe runs stayed finite"})
+    data["finite_eig_error_major"] = (("case", "site", "static_pressure_load",
+                                       "finite_probe_interval_s"), stack("finite_eig_error_major"),
+                                      {"units": "1", "long_name": "relative error of the larger eigenvalue"})
+
+    t_l = tangent[:, :, None, :]
+    inst_K, inst_fin = stack("inst_K"), stack("inst_finite")
+    for name, values in zip(METRICS, _metrics(inst_K, t_l)):
+        data[f"instantaneous_{name}"] = (("case", "site", "static_pressure_load"),
+                                         _finite_or_zero(values, inst_fin), METRIC_ATTRS[name])
+    data["instantaneous_K"] = (("case", "site", "static_pressure_load", "row", "col"),
+                               _finite_or_zero(inst_K, inst_fin[..., None, None]), {"units": "N/m"})
+    data["instantaneous_exists"] = (("case", "site", "static_pressure_load"), inst_fin,
+                                    {"long_name": "the dt -> 0 limit is finite (else K ~ C / dt^2)"})
+    div = stack("inst_divergence")
+    data["divergence_C"] = (("case", "site", "static_pressure_load", "row", "col"), div,
+                            {"units": "N s^2/m", "long_name": "C = lim dt^2 K(dt)"})
+    data["divergence_tangential"] = (("case", "site", "static_pressure_load"),
+                                     np.einsum("csi,csvij,csj->csv", tangent, div, tangent),
+                                     {"units": "N s^2/m", "long_name": "t^T C t"})
+
+    rel_K, rel_sing = stack("rel_K"), stack("rel_singular")
+    rel_ok = ~rel_sing[:, :, None]
+    safe = np.where(rel_ok[..., None, None], rel_K, 0.0)
+    for name, values in zip(METRICS, _metrics(safe, t_l)):
+        data[f"relaxed_{name}"] = (("case", "site", "static_pressure_load"),
+                                   _finite_or_zero(values, rel_ok), METRIC_ATTRS[name])
+    data["relaxed_K"] = (("case", "site", "static_pressure_load", "row", "col"), safe, {"units": "N/m"})
+    data["relaxed_singular"] = (("case", "site"), rel_sing,
+                                {"long_name": "no positive-definite reduced stiffness: no relaxed limit"})
+    data["relaxed_stable"] = (("case",), np.array([r["rel_stable"] for r in res]))
+    data["relaxed_min_eigenvalue"] = (("case",), np.array([r["rel_min_eig"] for r in res]),
+                                      {"units": "N/m", "long_name": "smallest eigenvalue of H"})
+    data["relaxed_max_eigenvalue"] = (("case",), np.array([r["rel_max_eig"] for r in res]),
+                                      {"units": "N/m"})
+    data["equilibrium_residual"] = (("case",), np.array([r["rel_residual"] for r in res]),
+                                    {"units": "N", "long_name": "max |Z^T F_static|: 0 at a static equilibrium"})
+    data["site_tangent"] = (("case", "site", "component"), tangent, {"units": "1"})
+    data["probe_steps"] = (("probe_interval_s",),
+                           np.array([settings.probe_steps(dt) for dt in settings.intervals_s]))
+    params = cases[0].params
+    arc = np.asarray(params.rest_arc_positions)[sites + 1]
+    ds = xr.Dataset(
+        data,
+        coords={
+            "case": [c.name for c in cases],
+            "case_description": ("case", [c.description for c in cases]),
+            "case_time_s": ("case", [c.time_s for c in cases], {"units": "s"}),
+            "site": sites,
+            "site_boundary": ("site", sites + 1),
+            "site_arc_position": ("site", arc, {"units": "m", "long_name": "rest arc position"}),
+            "static_pressure_load": variants,
+            "probe_interval_s": ("probe_interval_s", np.asarray(settings.intervals_s),
+                                 {"units": "s", "long_name": "dt_probe"}),
+            "finite_probe_interval_s": ("finite_probe_interval_s",
+                                        np.asarray(settings.finite_intervals_s), {"units": "s"}),
+            "row": ["x", "y"], "col": ["x", "y"], "component": ["x", "y"],
+        },
+    )
+    ds.attrs.update(probe_force_n=float(settings.force_n), default_probe_interval_s=DEFAULT_DURATION_S,
+                    short_probe_steps=SHORT_PROBE_STEPS, long_probe_steps=int(settings.long_probe_steps))
+    return ds
+
+
+def _first_within(dts, values, target, *, from_end: bool) -> float | None:
+    """The interval nearest the limit's end beyond which every estimate is within WITHIN of target."""
+    ok = np.abs(values / target - 1.0) <= WITHIN
+    if from_end:  # longest run of ok intervals reaching the longest interval
+        if not ok[-1]:
+            return None
+        i = len(ok) - 1
+        while i > 0 and ok[i - 1]:
+            i -= 1
+        return float(dts[i])
+    if not ok[0]:
+        return None
+    i = 0
+    while i < len(ok) - 1 and ok[i + 1]:
+        i += 1
+    return float(dts[i])
+
+
+def probe_interval_summary(ds: xr.Dataset) -> dict:
+    """Per case and static-force definition: the 2 ms estimate against both limits (tangential
+    stiffness, median over the sites where the limit exists) and the intervals within
+    ``WITHIN`` (10 %) of each limit, plus where the relaxed limit is singular."""
+    dts = ds["probe_interval_s"].values
+    i2 = int(np.argmin(np.abs(dts - DEFAULT_DURATION_S)))
+    f2 = int(np.argmin(np.abs(ds["finite_probe_interval_s"].values - DEFAULT_DURATION_S)))
+    cases = {}
+    for ci, case in enumerate(ds["case"].values):
+        per_var = {}
+        for vi, var in enumerate(ds["static_pressure_load"].values):
+            est = ds["finite_tangential_stiffness"].values[ci, :, vi, f2]
+            small = ds["small_force_tangential_stiffness"].values[ci, :, vi]
+            inst = ds["instantaneous_tangential_stiffness"].values[ci, :, vi]
+            has_inst = ds["instantaneous_exists"].values[ci, :, vi]
+            rel = ds["relaxed_tangential_stiffness"].values[ci, :, vi]
+            has_rel = ~ds["relaxed_singular"].values[ci]
+            entry = {
+                "estimate_2ms_tangential_N_per_m": est.tolist(),
+                "small_force_2ms_tangential_N_per_m": small[:, i2].tolist(),
+                "instantaneous_tangential_N_per_m": [float(v) if h else None for v, h in zip(inst, has_inst)],
+                "relaxed_tangential_N_per_m": [float(v) if h else None for v, h in zip(rel, has_rel)],
+                "divergence_tangential_N_s2_per_m": ds["divergence_tangential"].values[ci, :, vi].tolist(),
+            }
+            if has_inst.any():
+                entry["median_estimate_over_instantaneous"] = float(np.median(est[has_inst] / inst[has_inst]))
+                entry["intervals_within_10pct_of_instantaneous_up_to_s"] = [
+                    _first_within(dts, small[s], inst[s], from_end=False) if has_inst[s] else None
+                    for s in range(small.shape[0])]
+            if has_rel.any():
+                entry["median_estimate_over_relaxed"] = float(np.median(est[has_rel] / rel[has_rel]))
+                entry["intervals_within_10pct_of_relaxed_from_s"] = [
+                    _first_within(dts, small[s], rel[s], from_end=True) if has_rel[s] else None
+                    for s in range(small.shape[0])]
+            per_var[str(var)] = entry
+        cases[str(case)] = {
+            "description": str(ds["case_description"].values[ci]),
+            "relaxed_limit_exists_at_sites": (~ds["relaxed_singular"].values[ci]).tolist(),
+            "relaxed_stable": bool(ds["relaxed_stable"].values[ci]),
+            "relaxed_min_eigenvalue_N_per_m": float(ds["relaxed_min_eigenvalue"].values[ci]),
+            "equilibrium_residual_N": float(ds["equilibrium_residual"].values[ci]),
+            "variants": per_var,
+        }
+    return {
+        "default_probe_interval_s": DEFAULT_DURATION_S,
+        "probe_force_n": float(ds.attrs.get("probe_force_n", DEFAULT_FORCE_N)),
+        "sites": ds["site"].values.tolist(),
+        "site_arc_position_m": ds["site_arc_position"].values.tolist(),
+        "probe_intervals_s": dts.tolist(),
+        "finite_probe_intervals_s": ds["finite_probe_interval_s"].values.tolist(),
+        "cases": cases,
+        "definitions": "tangential stiffness t^T K t (N/m); estimate = the 16-direction fit at "
+        "F_ext = probe_force_n; within 10 %: |small-force estimate / limit - 1| <= 0.1 at every "
+        "interval up to (instantaneous) or from (relaxed) the stated one",
+    }
+
+
+def _reference_case(summary: dict) -> str:
+    """The case the comparison rows quote: the reach's last state (nearest equilibrium)."""
+    reach = [name for name in summary["cases"] if name.startswith("reach")]
+    return reach[-1] if reach else next(iter(summary["cases"]))
+
+
+def probe_interval_comparisons(summary: dict) -> tuple[Comparison, ...]:
+    """Rows for the report: the interval used and why, and how far its estimate is from each limit."""
+    ref = _reference_case(summary)
+    case = summary["cases"][ref]
+    co = case["variants"].get("configuration_only", {})
+    we = case["variants"].get("with_external", {})
+    r_co = co.get("median_estimate_over_relaxed")
+    r_we = we.get("median_estimate_over_relaxed")
+    i_co = co.get("median_estimate_over_instantaneous")
+    desc = case["description"]
+
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.3g}"
+
+    rows = [
+        Comparison(
+            "Sec. III", "probe interval dt_probe used by the reproduction (s)", "not stated",
+            f"{DEFAULT_DURATION_S:g} s (ProbeSettings.duration_s), 16 Rodas4 steps",
+            value=DEFAULT_DURATION_S, agrees=None,
+            explanation=(
+                "Chosen short against the 1 s motion (the wave front moves 0.5 mm) and against "
+                "the ~0.1 s viscoelastic relaxation of an active muscle, so that K describes the "
+                "configuration at t0. The estimate is not converged in dt: it lies between the "
+                "instantaneous limit (dt -> 0, only the pushed nodes and what the constraint drags "
+                "move) and the relaxed limit (dt -> infinity, the rest of the arm in equilibrium); "
+                f"at {desc} the 2 ms estimate / relaxed limit is {fmt(r_co)} (configuration-only "
+                f"static force) and {fmt(r_we)} (with the external-load pressure), and the "
+                f"configuration-only estimate / instantaneous limit is {fmt(i_co)}. Figure "
+                "fig_probe_interval.png shows the whole dependence."),
+        ),
+    ]
+    for var, entry in (("configuration_only", co), ("with_external", we)):
+        if entry.get("median_estimate_over_relaxed") is not None:
+            rows.append(Comparison(
+                "issue 5", f"2 ms estimate / relaxed limit, tangential, {var}, {desc} (median over sites)",
+                "(no limit computed)", fmt(entry["median_estimate_over_relaxed"]),
+                value=entry["median_estimate_over_relaxed"], agrees=None))
+        if entry.get("median_estimate_over_instantaneous") is not None:
+            rows.append(Comparison(
+                "issue 5", f"2 ms estimate / instantaneous limit, tangential, {var}, {desc} (median over sites)",
+                "(no limit computed)", fmt(entry["median_estimate_over_instantaneous"]),
+                value=entry["median_estimate_over_instantaneous"], agrees=None))
+    missing = [summary["cases"][c]["description"] for c in summary["cases"]
+               if not all(summary["cases"][c]["relaxed_limit_exists_at_sites"])]
+    rows.append(Comparison(
+        "issue 5", "states without a relaxed limit", "(not discussed)",
+        ", ".join(missing) if missing else "none", agrees=None,
+        explanation=("The reduced stiffness of the constrained static system is not positive "
+                     "definite there: during the reach the arm is moving and the constraint's "
+                     "pressure term makes it indefinite, and the barely activated distal arm has "
+                     "almost no stiffness; no equilibrium for a long probe to settle into.")
+        if missing else ""))
+    rows.append(Comparison(
+        "issue 5", "instantaneous limit with the external-load pressure counted as static",
+        "(not discussed)", "infinite: K ~ C / dt^2", agrees=None,
+        explanation=("With StaticPressureLoad.WITH_EXTERNAL the pressure answers the probe force "
+                     "before anything moves, so dF stays finite while dx ~ dt^2; the tangential "
+                     "estimate grows without bound as dt shrinks (tests/test_stiffness_limits.py).")))
+    return tuple(rows)
+
+
+def study_config(settings: ProbeIntervalSettings, quick: bool, reaching_cfg: dict,
+                 bending_cfg: dict) -> dict:
+    """The JSON-able configuration that identifies a probe-interval result on disk."""
+    return {
+        "study": {"name": NAME, "quick": bool(quick), **{
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(settings).items()}},
+        "reaching": reaching_cfg,
+        "bending": bending_cfg,
+    }
+
+
+def run_probe_interval_study(
+    out_dir,
+    *,
+    quick: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    reaching_dataset: xr.Dataset | str | os.PathLike | None = None,
+    reaching_config: SimulationConfig | None = None,
+    bending_config: SimulationConfig | None = None,
+    settings: ProbeIntervalSettings | None = None,
+    figures: bool = True,
+) -> StudyOutput:
+    """The probe-interval study into ``out_dir``: probe_interval.nc, fig_probe_interval.png and
+    probe_interval_summary.json.
+
+    ``reaching_dataset``: the reaching study's Dataset or the path of its
+    reaching.nc (states at the nearest saved times); without it the reach is
+    simulated here (only up to the probed times) from ``reaching_config``
+    (default: the reaching study's, at rtol 1e-4 with ``quick``).
+    ``bending_config``: the bent arm's configuration (default
+    configs/bending.toml's). ``settings``: default
+    :class:`ProbeIntervalSettings` (``quick``: :data:`QUICK_SETTINGS`). A
+    current ``probe_interval.nc`` is reused unless ``force``.
+    """
+    out = Path(out_dir)
+    if isinstance(reaching_dataset, (str, os.PathLike)):
+        if not Path(reaching_dataset).is_file():
+            raise FileNotFoundError(f"reaching dataset {reaching_dataset} does not exist")
+        reaching_dataset = read_dataset(reaching_dataset)
+    elif reaching_dataset is not None and not isinstance(reaching_dataset, xr.Dataset):
+        raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
+                         f"{type(reaching_dataset).__name__}")
+    settings = settings if settings is not None else (QUICK_SETTINGS if quick else ProbeIntervalSettings())
+    bend_cfg = bending_config if bending_config is not None else _default_bending_config()
+    if reaching_dataset is not None:
+        reach_cfg = reaching_config_of(reaching_dataset)
+        reach_source = {"dataset": read_config(reaching_dataset)}
+    else:
+        reach_cfg = reaching_config if reaching_config is not None else _default_reaching_config(quick)
+        reach_source = {"simulated": reach_cfg.to_dict()}
+    config = study_config(settings, quick, reach_source, bend_cfg.to_dict())
+
+    def compute():
+        cases = reaching_cases(settings.reaching_times_s, dataset=reaching_dataset, config=reach_cfg,
+                               progress=progress)
+        if settings.include_bent_arm:
+            cases.append(bent_case(bend_cfg, settings.bend_settle_s, progress=progress))
+        return probe_interval_dataset(cases, settings, progress=progress)
+
+    ds, reused = reuse_or_compute(out / f"{NAME}.nc", config, compute, force=force)
+    summary = probe_interval_summary(ds)
+    comparisons = probe_interval_comparisons(summary)
+    write_summary(out, NAME, summary, comparisons)
+    figs = {}
+    if figures:
+        from octoarm.plot.probe_interval import figure_probe_interval
+
+        figs["fig_probe_interval"] = figure_probe_interval(ds, out / "fig_probe_interval.png")
+    return StudyOutput(NAME, out / f"{NAME}.nc", figs, summary, comparisons, reused)

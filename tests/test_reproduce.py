@@ -1,0 +1,57 @@
+"""``octoarm reproduce --quick`` end to end: every study's file and figure, every table row finite."""
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from octoarm.cli import main
+from octoarm.experiments.reproduce import STUDY_NAMES
+from octoarm.report.html import PAPER_FIGURES
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--quick", "-o", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_every_study_file_and_figure_is_written(quick_run):
+    summary = json.loads((quick_run / "reproduce_summary.json").read_text())
+    assert set(summary["studies"]) == set(STUDY_NAMES)
+    for name, study in summary["studies"].items():
+        nc = quick_run / study["dataset"]
+        assert nc.stat().st_size > 0, name
+        with xr.open_dataset(nc, engine="h5netcdf") as ds:
+            assert "config_toml" in ds.attrs and "octoarm_version" in ds.attrs
+            for var in ds.data_vars:
+                if np.issubdtype(ds[var].dtype, np.floating):
+                    # NaN only where a variable documents it (a mask or flag beside it)
+                    assert np.isfinite(ds[var].values).any(), f"{name}: {var} has no finite value"
+        for key, fig in study["figures"].items():
+            assert (quick_run / fig).stat().st_size > 0, f"{name}: {key}"
+        assert (quick_run / f"{name}_summary.json").is_file()
+
+
+def test_report_has_every_paper_figure_and_complete_finite_rows(quick_run):
+    page = (quick_run / "report.html").read_text()
+    for number, *_ in PAPER_FIGURES:
+        assert re.search(rf"<figure id='fig{number}'><img", page), f"Figure {number} missing"
+    summary = json.loads((quick_run / "reproduce_summary.json").read_text())
+    rows = [c for s in summary["studies"].values() for c in s["comparisons"]]
+    assert page.count("<tr class='row'>") == len(rows) >= 15
+    for c in rows:
+        assert c["figure"] and c["quantity"] and c["paper"] and c["octoarm"], c
+        if c["value"] is not None:
+            assert math.isfinite(c["value"]), c
+
+
+def test_second_run_reuses_every_study(quick_run, capsys):
+    assert main(["reproduce", "--quick", "-o", str(quick_run), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    for name in STUDY_NAMES:
+        assert f"{name}: reused" in printed, printed
