@@ -13,6 +13,13 @@ from octoarm.experiments.reproduce import STUDY_NAMES
 from octoarm.report.html import PAPER_FIGURES
 
 
+def study_quick(ds) -> bool:
+    """Whether the file was written by a --quick run (its stored study configuration says so)."""
+    from octoarm.io.netcdf import read_config
+
+    return bool(read_config(ds).get("study", {}).get("quick", False))
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
@@ -28,8 +35,11 @@ def test_every_study_file_and_figure_is_written(quick_run):
         assert nc.stat().st_size > 0, name
         with xr.open_dataset(nc, engine="h5netcdf") as ds:
             assert "config_toml" in ds.attrs and "octoarm_version" in ds.attrs
+            skip = set()
+            if name == "robustness" and study_quick(ds):
+                skip = {v for v in ds.data_vars if "_linear" in v}  # --quick skips the exact limit
             for var in ds.data_vars:
-                if np.issubdtype(ds[var].dtype, np.floating):
+                if var not in skip and np.issubdtype(ds[var].dtype, np.floating):
                     # NaN only where a variable documents it (a mask or flag beside it)
                     assert np.isfinite(ds[var].values).any(), f"{name}: {var} has no finite value"
         for key, fig in study["figures"].items():
