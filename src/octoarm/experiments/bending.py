@@ -58,7 +58,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
-from octoarm.experiments.reaching import ALT_VARIABLES, stiffness_dataset
+from octoarm.experiments.reaching import ALT_VARIABLES, probed_dataset
 from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
 from octoarm.io.trajectory import segment_activation
 from octoarm.model.equilibrium import linear_stability, solve_equilibrium
@@ -68,7 +68,7 @@ from octoarm.sim.schedules import DifferentialBend
 from octoarm.sim.simulate import advance, simulate
 from octoarm.stiffness.bendpoint import segment_orientations
 from octoarm.stiffness.interface import OctopusArmModel
-from octoarm.stiffness.probe import ProbeSettings, measure_stiffness, stiffness_field
+from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
 
 #: What the paper reports for the bending sweep (Section IV-B; STIFFNESS.md 4b).
 PAPER_BENDING = {
@@ -279,13 +279,8 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingSettings =
     sites = np.arange(model.n_sites)
     states = ArmState(jnp.asarray(positions), jnp.zeros_like(jnp.asarray(positions)))
     field = measure_stiffness(model, states, jnp.asarray(acts), sites, settings.probe, progress=progress)
-    ds = stiffness_dataset(params, field, angles, sites, dim="bend_angle")
-    alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), angles, sites,
-                            dim="bend_angle")
-    alt_load = model.static_variants[1]
-    for name in (*ALT_VARIABLES, "eig_major", "eig_minor"):
-        ds[f"{name}_alt"] = alt[name]
-        ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
+    ds = probed_dataset(params, model, field, angles, sites, settings.probe, settings.probe_steps,
+                        dim="bend_angle", alt_names=(*ALT_VARIABLES, "eig_major", "eig_minor"))
     ds["bend_angle"].attrs.update(units="deg", long_name="steady bend angle theta_N - theta_1")
     ds["target_bend_angle"] = ("bend_angle", np.asarray(settings.bend_angles_deg), {"units": "deg"})
     ds["log_activation_ratio"] = ("bend_angle", ratios, {"units": "1", "long_name": "ln(a_D / a_V)"})
@@ -307,13 +302,6 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingSettings =
         ds["approach_status"] = ("bend_angle", status.astype(np.int64), {"long_name": "0: ok"})
     ds = ds.assign_coords(side=["ventral", "dorsal"])
     ds.attrs.update(
-        probe_force_n=float(settings.probe.force_n),
-        probe_duration_s=float(settings.probe.duration_s),
-        probe_directions=int(settings.probe.n_directions),
-        probe_steps=int(settings.probe_steps),
-        probe_force_split=model.force_split.value,
-        static_pressure_load=params.static_pressure_load.value,
-        static_pressure_load_alt=alt_load.value,
         longitudinal_reference=settings.longitudinal_reference,
         activation_level=settings.level.value,
         gravity_m_s2=float(params.gravity),

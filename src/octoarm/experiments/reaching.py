@@ -167,6 +167,34 @@ def stiffness_dataset(
     return ds
 
 
+def probed_dataset(
+    params: ArmParams, model: OctopusArmModel, field: StiffnessField, coords, sites,
+    probe: ProbeSettings, probe_steps: int, *, dim: str = "time", alt_names=ALT_VARIABLES,
+) -> xr.Dataset:
+    """:func:`stiffness_dataset` of ``field`` plus its ``*_alt`` variables and the probe attributes.
+
+    The ``*_alt`` variables are the same probe runs fitted under the other
+    definition of the static pressure (StaticPressureLoad): the dynamics do
+    not depend on it, only dF_static does.
+    """
+    ds = stiffness_dataset(params, field, coords, sites, dim=dim)
+    alt_load = model.static_variants[1]
+    alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), coords, sites, dim=dim)
+    for name in alt_names:
+        ds[f"{name}_alt"] = alt[name]
+        ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
+    ds.attrs.update(
+        probe_force_n=float(probe.force_n),
+        probe_duration_s=float(probe.duration_s),
+        probe_directions=int(probe.n_directions),
+        probe_steps=int(probe_steps),
+        probe_force_split=model.force_split.value,
+        static_pressure_load=params.static_pressure_load.value,
+        static_pressure_load_alt=alt_load.value,
+    )
+    return ds
+
+
 def run_reaching(
     params: ArmParams,
     state0: ArmState,
@@ -189,14 +217,7 @@ def run_reaching(
     model = OctopusArmModel(params, probe_steps=settings.probe_steps)
     sites = np.arange(model.n_sites)
     field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
-    ds = stiffness_dataset(params, field, times, sites)
-    # The same probe runs fitted under the other definition of the static pressure
-    # (StaticPressureLoad): the dynamics do not depend on it, only dF_static does.
-    alt_load = model.static_variants[1]
-    alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), times, sites)
-    for name in ALT_VARIABLES:
-        ds[f"{name}_alt"] = alt[name]
-        ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
+    ds = probed_dataset(params, model, field, times, sites, settings.probe, settings.probe_steps)
 
     front = None if front_arc_position_m is None else jnp.asarray(front_arc_position_m)
     bend = detect_bend(
@@ -220,13 +241,6 @@ def run_reaching(
     ds["area_relative_error"] = (("time", "segment"), np.asarray(traj.area_relative_error), {"units": "1"})
     ds = ds.assign_coords(side=["ventral", "dorsal"])
     ds.attrs.update(
-        probe_force_n=float(settings.probe.force_n),
-        probe_duration_s=float(settings.probe.duration_s),
-        probe_directions=int(settings.probe.n_directions),
-        probe_steps=int(settings.probe_steps),
-        probe_force_split=model.force_split.value,
-        static_pressure_load=params.static_pressure_load.value,
-        static_pressure_load_alt=alt_load.value,
         simulation_accepted_steps=int(traj.n_accepted_steps),
         simulation_rejected_steps=int(traj.n_rejected_steps),
         max_area_error=float(traj.max_area_error),
