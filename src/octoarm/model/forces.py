@@ -128,10 +128,14 @@ def muscle_state(params: ArmParams, pos, vel, activation) -> MuscleState:
     """Lengths (m), lengthening speeds (m/s), directions and tensions (N) of every muscle."""
     p1, p2 = _muscle_endpoints(pos)
     v1, v2 = _muscle_endpoints(vel)
-    delta = p2 - p1
+    return muscle_state_from_spans(params, p2 - p1, v2 - v1, activation)
+
+
+def muscle_state_from_spans(params: ArmParams, delta, delta_vel, activation) -> MuscleState:
+    """:func:`muscle_state` from every muscle's span node 2 - node 1 (M, 2) (m) and its rate (m/s)."""
     length = jnp.linalg.norm(delta, axis=-1)
     unit = delta / length[:, None]
-    speed = jnp.sum((v2 - v1) * unit, axis=-1)
+    speed = jnp.sum(delta_vel * unit, axis=-1)
     static, damping = params.muscle_law.tension(
         length,
         speed,
@@ -168,9 +172,21 @@ def drag_force(params: ArmParams, pos, vel) -> Float[Array, "N+1 2 2"]:
     each corner. ``DragVelocity.NODE``: each corner feels the law with its own
     velocity and a quarter of the areas.
     """
-    t = geometry.segment_axes(pos)
+    return geometry.scatter_corners(
+        drag_corner_forces(params, geometry.segment_corners(pos), geometry.segment_corners(vel))
+    )
+
+
+def drag_corner_forces(params: ArmParams, corners, cvel) -> Float[Array, "N 4 2"]:
+    """:func:`drag_force` per segment corner (N), from the corner positions (m) and velocities (m/s).
+
+    ``corners`` and ``cvel`` are (N, 4, 2) in the order of
+    :func:`octoarm.model.geometry.segment_corners`; segment k's forces depend
+    on its own corners only.
+    """
+    a = (corners[:, 1] - corners[:, 0]) + (corners[:, 2] - corners[:, 3])  # MODEL.md 6.2 axis
+    t = a / jnp.linalg.norm(a, axis=-1, keepdims=True)
     n = jnp.stack([-t[:, 1], t[:, 0]], axis=-1)
-    corners = geometry.segment_corners(pos)
     long_len = 0.5 * (
         jnp.linalg.norm(corners[:, 1] - corners[:, 0], axis=-1)
         + jnp.linalg.norm(corners[:, 2] - corners[:, 3], axis=-1)
@@ -186,8 +202,7 @@ def drag_force(params: ArmParams, pos, vel) -> Float[Array, "N+1 2 2"]:
             + jnp.linalg.norm(corners[:, 2] - corners[:, 1], axis=-1)
         )
         area_per = axis_len * trans_len
-        area_tan = 2.0 * geometry.segment_areas(pos) + 2.0 * long_len * trans_len
-    cvel = geometry.segment_corners(vel)
+        area_tan = 2.0 * geometry.corner_polygon_areas(corners) + 2.0 * long_len * trans_len
     if params.drag_velocity is DragVelocity.CENTROID:
         vc = jnp.mean(cvel, axis=1)
         f = _quadratic_drag(
@@ -206,7 +221,7 @@ def drag_force(params: ArmParams, pos, vel) -> Float[Array, "N+1 2 2"]:
             0.25 * area_per[:, None],
             params,
         )
-    return geometry.scatter_corners(per_corner)
+    return per_corner
 
 
 def pressure_matrix(params: ArmParams, grads) -> tuple[Array, Array]:
@@ -233,26 +248,35 @@ def symmetric_tridiagonal_solve(diag, off, rhs):
     """Solve a symmetric positive definite tridiagonal system (Thomas algorithm, O(N)).
 
     ``diag`` (N,), ``off`` (N-1,) the sub/super-diagonal, ``rhs`` (N, R).
-    Written as an unrolled sequence of elementwise operations (no pivoting:
-    the matrix is SPD) so that forward-mode derivatives and ``vmap`` batch
-    into wide vector operations instead of one small library call per
-    tangent, which made the Jacobian 60x the cost of one force evaluation.
+    No pivoting (the matrix is SPD). The forward and back sweeps are two
+    ``lax.scan`` loops of elementwise operations: forward-mode derivatives
+    and ``vmap`` batch them into wide vector operations (a library
+    tridiagonal solve, one small call per tangent, made the Jacobian 60x the
+    cost of one force evaluation), and the compiled program stays small. An
+    unrolled Python loop ran no faster and took 2-4 times as long to compile
+    (XLA CPU, N = 20).
     """
-    n = diag.shape[0]
-    c_prime = []
-    r_prime = []
-    m = diag[0]
-    c_prime.append(off[0] / m if n > 1 else None)
-    r_prime.append(rhs[0] / m)
-    for i in range(1, n):
-        m = diag[i] - off[i - 1] * c_prime[i - 1]
-        c_prime.append(off[i] / m if i < n - 1 else None)
-        r_prime.append((rhs[i] - off[i - 1] * r_prime[i - 1]) / m)
-    x = [None] * n
-    x[n - 1] = r_prime[n - 1]
-    for i in range(n - 2, -1, -1):
-        x[i] = r_prime[i] - c_prime[i] * x[i + 1]
-    return jnp.stack(x, axis=0)
+    zero = jnp.zeros(1, dtype=diag.dtype)
+    upper = jnp.concatenate([off, zero])  # s_(i,i+1); none for the last row
+    lower = jnp.concatenate([zero, off])  # s_(i,i-1); none for the first row
+
+    def forward(carry, row):
+        c_prev, r_prev = carry
+        d, up, lo, r = row
+        m = d - lo * c_prev
+        c, r_new = up / m, (r - lo * r_prev) / m
+        return (c, r_new), (c, r_new)
+
+    start = (jnp.zeros((), dtype=diag.dtype), jnp.zeros_like(rhs[0]))
+    _, (c_prime, r_prime) = jax.lax.scan(forward, start, (diag, upper, lower, rhs))
+
+    def backward(x_next, row):
+        c, r = row
+        x = r - c * x_next
+        return x, x
+
+    _, x = jax.lax.scan(backward, jnp.zeros_like(rhs[0]), (c_prime, r_prime), reverse=True)
+    return x
 
 
 def _g_minv(params: ArmParams, grads, f):

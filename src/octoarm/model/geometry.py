@@ -39,7 +39,11 @@ def _cross(a, b):
 
 def segment_areas(pos: Float[Array, "... N+1 2 2"]) -> Float[Array, "... N"]:
     """Shoelace area A_k of every segment (m^2), positive for the rest orientation."""
-    c = segment_corners(pos)
+    return corner_polygon_areas(segment_corners(pos))
+
+
+def corner_polygon_areas(c: Float[Array, "... N 4 2"]) -> Float[Array, "... N"]:
+    """Shoelace area (m^2) of quadrilaterals given by their corners (..., N, 4, 2), counter-clockwise."""
     return 0.5 * jnp.sum(_cross(c, jnp.roll(c, -1, axis=-2)), axis=-1)
 
 

@@ -29,7 +29,8 @@ coefficients a, c of :mod:`octoarm.sim.integrators`),
     dy_n+1 = dy_n + sum_j a_6j dk_j + dk_6,     dy_0 = 0
 
 with u_i the unpushed copy's stage points, J_f(u_i) du_i the directional
-derivative of the vector field there and b(u_i) = (0, d acc / d load . dload)
+derivative of the vector field there (:mod:`octoarm.model.linearized`,
+equal to ``jax.jvp`` of the acceleration at a third of its cost) and b(u_i) = (0, d acc / d load . dload)
 the force's direct effect. :func:`linear_response_stiffness` evaluates this
 recursion directly: one unpushed primal run per time, the 2 S tangents of its
 S sites batched as columns of one array, every time of a chunk ``vmap``-ed in
@@ -50,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.model.forces import acceleration
+from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
 from octoarm.sim import integrators
 from octoarm.sim.schedules import ConstantActivation
@@ -147,15 +148,14 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     col_dir = jnp.tile(jnp.eye(2, dtype=jnp.float64), (n_s, 1))
     dloads = jax.vmap(model.point_load)(col_site, col_dir)  # (C, N+1, 2, 2)
 
-    def acc_flat(q, v, load):
-        return acceleration(params, q.reshape(shape), v.reshape(shape), activation, load).ravel()
-
     def field_tangent(u, du):
-        def one(du_col, dload):
-            return jax.jvp(acc_flat, (u[:n], u[n:], zero_load), (du_col[:n], du_col[n:], dload))[1]
-
-        dacc = jax.vmap(one)(du, dloads)
-        return jnp.concatenate([du[:, n:], dacc], axis=1)
+        # J_f(u) du + b for every column, by the blockwise linearisation (= jax.jvp, cheaper)
+        lin = linearize_acceleration(params, u[:n].reshape(shape), u[n:].reshape(shape),
+                                     activation, zero_load)
+        cols = du.shape[0]
+        dacc = lin.apply(du[:, :n].reshape((cols,) + shape), du[:, n:].reshape((cols,) + shape),
+                         dloads)
+        return jnp.concatenate([du[:, n:], dacc.reshape(cols, n)], axis=1)
 
     a_mat = jnp.asarray(integrators._A_MAT)
     c_mat = jnp.asarray(integrators._C_MAT)
