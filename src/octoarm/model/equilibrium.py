@@ -106,10 +106,9 @@ def solve_equilibrium(
         pos = new
         if moved < step_tol_m:
             break
-    # the residual of the final positions
-    acc = np.asarray(acceleration(params, pos, jnp.zeros_like(pos), act)).ravel()
-    mass = np.repeat(np.asarray(params.node_mass).ravel(), 2)
-    res = float(np.max(np.abs(mass[4:] * acc[4:])))
+    # the residual of the final positions (the compiled step evaluates it; its step is discarded)
+    _, res_j, _ = _newton_step(params, pos, act, jnp.asarray(max_step_m))
+    res = float(res_j)
     area = float(jnp.max(jnp.abs(geometry.segment_areas(pos) - params.rest_area) / params.rest_area))
     if not (res < force_tol_n and moved < max(step_tol_m, 1e-11)):
         raise EquilibriumError(

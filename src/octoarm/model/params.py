@@ -107,7 +107,21 @@ class ArmParams(eqx.Module):
     drag_velocity: DragVelocity = eqx.field(static=True)
     static_pressure_load: StaticPressureLoad = eqx.field(static=True)
     clamp_base: bool = eqx.field(static=True)
-    shape_name: str = eqx.field(static=True)
+
+    @property
+    def shape_name(self) -> str:
+        """'square' when every rest segment is the same square, else 'tapered' (output metadata).
+
+        Derived from the rest geometry rather than stored, so that two arms of
+        the same size share every compiled function. Needs concrete arrays
+        (not inside ``jit``).
+        """
+        pos = np.asarray(self.rest_positions)
+        width = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=-1)
+        centre = 0.5 * (pos[:, 0] + pos[:, 1])
+        seg = np.linalg.norm(np.diff(centre, axis=0), axis=-1)
+        square = np.allclose(width, width[0], rtol=1e-9) and np.allclose(seg, width[0], rtol=1e-9)
+        return "square" if square else "tapered"
 
     @property
     def n_boundaries(self) -> int:
@@ -147,7 +161,6 @@ def build_arm(
     segment_lengths: np.ndarray,
     volumes: np.ndarray,
     *,
-    shape_name: str,
     muscle_law: MuscleLaw | None = None,
     rest_over_optimal: float = 0.8,
     rho_arm: float = 1042.0,
@@ -243,7 +256,6 @@ def build_arm(
         drag_velocity=DragVelocity(drag_velocity),
         static_pressure_load=StaticPressureLoad(static_pressure_load),
         clamp_base=bool(clamp_base),
-        shape_name=shape_name,
     )
 
 
@@ -271,7 +283,7 @@ def tapered_arm(
     w = width_base_m + (width_tip_m - width_base_m) * x / length_m
     seg = np.full(n, length_m / n)
     vol = seg / 3 * (w[:-1] ** 2 + w[:-1] * w[1:] + w[1:] ** 2)
-    return build_arm(w, seg, vol, shape_name="tapered", **kwargs)
+    return build_arm(w, seg, vol, **kwargs)
 
 
 def square_arm(n_segments: int = 20, length_m: float = 0.24, **kwargs) -> ArmParams:
@@ -282,5 +294,5 @@ def square_arm(n_segments: int = 20, length_m: float = 0.24, **kwargs) -> ArmPar
     n = int(n_segments)
     l = length_m / n
     return build_arm(
-        np.full(n + 1, l), np.full(n, l), np.full(n, l**3), shape_name="square", **kwargs
+        np.full(n + 1, l), np.full(n, l), np.full(n, l**3), **kwargs
     )

@@ -111,6 +111,60 @@ class RosenbrockMatrix(eqx.Module):
         return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
 
 
+def lu_inverse(lu) -> Array:
+    """A^-1 from the LAPACK factors (lu, pivots) of ``jax.scipy.linalg.lu_factor`` (P A = L U).
+
+    Forward and back substitution on the identity, one row per ``fori_loop``
+    iteration, in plain XLA operations: LAPACK's multi-right-hand-side
+    triangular solve (``lu_solve`` of an identity) ran 50-100 times slower on
+    the shared 2-core machine (OpenBLAS threads spinning against other
+    processes), and the inverse is then applied to every tangent column as
+    one matrix product (:class:`InverseRosenbrockMatrix`).
+    """
+    factors, pivots = lu
+    n = factors.shape[0]
+    eye = jnp.eye(n, dtype=factors.dtype)
+    lower = jnp.tril(factors, -1)
+    upper = jnp.triu(factors)
+    # P: apply LAPACK's row interchanges (row i swapped with pivots[i], in order) to I
+    perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
+    p_eye = eye[perm]
+
+    def forward(i, x):  # L x = P, L unit lower: x_i = p_i - L_i x
+        return x.at[i].set(p_eye[i] - lower[i] @ x)
+
+    def backward(j, x):  # U z = x, row i = n - 1 - j
+        i = n - 1 - j
+        return x.at[i].set((x[i] - upper[i] @ x + upper[i, i] * x[i]) / upper[i, i])
+
+    x = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(factors))
+    return jax.lax.fori_loop(0, n, backward, x)
+
+
+class InverseRosenbrockMatrix(RosenbrockMatrix):
+    """A :class:`RosenbrockMatrix` that also holds the explicit inverse of its reduced matrix.
+
+    :meth:`solve` applies the inverse as a matrix product instead of two
+    triangular solves: the same k to rounding (the reduced matrix
+    alpha I - A_v - A_q/alpha is well conditioned for the small fixed steps of
+    a probe), and a ``vmap`` over many right-hand sides becomes one matrix
+    product (LAPACK's many-right-hand-side triangular solve was the slowest
+    part of a batched probe on the 2-core machine).
+    """
+
+    inverse: Array
+
+    def solve(self, r: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
+        n = r.shape[0] // 2
+        k_v = self.inverse @ (r[n:] + self.a_q @ r[:n] / self.alpha)
+        return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
+
+    @classmethod
+    def of(cls, matrix: RosenbrockMatrix) -> InverseRosenbrockMatrix:
+        """Add the explicit inverse (:func:`lu_inverse`) to a factorised matrix."""
+        return cls(matrix.lu, matrix.a_q, matrix.alpha, lu_inverse(matrix.lu))
+
+
 def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMatrix:
     """Exact Jacobian of acc at (t, y), reduced and factorised for step h.
 
@@ -344,7 +398,7 @@ def integrate_fixed_shared(
 
     def body(carry, _):
         y_ref, ys = carry
-        matrix = rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn)
+        matrix = InverseRosenbrockMatrix.of(rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn))
         y_ref_new, _ = rodas4_stages(acc_ref, 0.0, y_ref, h, matrix, zero_dfdt)
 
         def copy(y, load):

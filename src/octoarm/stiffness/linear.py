@@ -101,36 +101,6 @@ def _linear_one_time(model: ProbeableModel, state, activation, sites, duration_s
     return j_x, j_f
 
 
-def _lu_inverse(lu) -> Array:
-    """A^-1 from the LAPACK factors (lu, pivots) of ``jax.scipy.linalg.lu_factor`` (P A = L U).
-
-    Forward and back substitution on the identity, one row per ``fori_loop``
-    iteration, in plain XLA operations: LAPACK's multi-right-hand-side
-    triangular solve (``lu_solve`` of an identity) ran 50-100 times slower on
-    the shared 2-core machine (OpenBLAS threads spinning against other
-    processes), and the inverse is then applied to every tangent column as
-    one matrix product.
-    """
-    factors, pivots = lu
-    n = factors.shape[0]
-    eye = jnp.eye(n, dtype=factors.dtype)
-    lower = jnp.tril(factors, -1)
-    upper = jnp.triu(factors)
-    # P: apply LAPACK's row interchanges (row i swapped with pivots[i], in order) to I
-    perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
-    p_eye = eye[perm]
-
-    def forward(i, x):  # L x = P, L unit lower: x_i = p_i - L_i x
-        return x.at[i].set(p_eye[i] - lower[i] @ x)
-
-    def backward(j, x):  # U z = x, row i = n - 1 - j
-        i = n - 1 - j
-        return x.at[i].set((x[i] - upper[i] @ x + upper[i, i] * x[i]) / upper[i, i])
-
-    x = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(factors))
-    return jax.lax.fori_loop(0, n, backward, x)
-
-
 def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, sites, duration_s):
     """The shared-matrix tangent recursion of the module docstring at one time: (J_x, J_F)."""
     params = model.params
@@ -163,7 +133,7 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     def step(carry, _):
         y, dy = carry
         matrix = integrators.rosenbrock_matrix(acc_ref, 0.0, y, h, jac)
-        w_inv = _lu_inverse(matrix.lu)
+        w_inv = integrators.lu_inverse(matrix.lu)
         alpha = matrix.alpha
         # W^-1 of the full stage system applied to columns r = (r_q, r_v):
         # k_v = W^-1 (r_v + A_q r_q / alpha), k_q = (r_q + k_v) / alpha
