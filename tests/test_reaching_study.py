@@ -47,7 +47,7 @@ def test_reaching_cli_writes_every_output(tmp_path):
                  "fig3_size_shape_orientation.png", "reaching_ellipses.gif"):
         assert (out / name).stat().st_size > 0, name
     ds = xr.open_dataset(out / "reaching.nc", engine="h5netcdf")
-    assert ds.sizes["time"] == 4 and ds.sizes["site"] == 3  # 0, 0.15, 0.3 s (quick grid) and the Figure 1 instant 0.125 s
+    assert ds.sizes["time"] == 3 and ds.sizes["site"] == 3  # 0, 0.3 s (quick grid) and the Figure 1 instant 0.125 s
     for var in ("K", "size", "shape", "orientation", "delta_orientation", "tangential_stiffness",
                 "perpendicular_stiffness", "eig_error_major", "eig_error_minor", "bend_site"):
         assert np.all(np.isfinite(ds[var].values)), var
@@ -56,7 +56,7 @@ def test_reaching_cli_writes_every_output(tmp_path):
     assert "probe_force_n" in ds.attrs and "config_toml" in ds.attrs
     ds.close()
     summary = json.loads((out / "reaching_summary.json").read_text())
-    assert summary["n_times"] == 4 and summary["n_sites"] == 3
+    assert summary["n_times"] == 3 and summary["n_sites"] == 3
     # a second run with the same configuration reuses the file
     mtime = (out / "reaching.nc").stat().st_mtime_ns
     assert main(["reaching", "--quick", "--config", str(cfg), "-o", str(out), "--no-progress"]) == 0

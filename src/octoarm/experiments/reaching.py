@@ -57,8 +57,8 @@ REACHING_DEFAULT_CONFIG: dict = {
 REACHING_PROBE_DT_S = 0.015
 #: The instant of the paper's Figure 1 (s), always among the probe times.
 REACHING_FIGURE1_TIME_S = 0.125
-#: --quick: probe every 0.15 s (11 times, plus the Figure 1 instant) and integrate at rtol 1e-4.
-REACHING_QUICK_PROBE_DT_S = 0.15
+#: --quick: probe every 0.3 s (6 times, plus the Figure 1 instant) and integrate at rtol 1e-4.
+REACHING_QUICK_PROBE_DT_S = 0.3
 REACHING_QUICK_RTOL = 1e-4
 
 ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this

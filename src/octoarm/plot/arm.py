@@ -412,6 +412,9 @@ def animate_arm(
             if overlay is not None:
                 overlay(ax, int(index))
             writer.grab_frame()
+            # the limits are fixed, so the first frame's constrained layout holds for every frame;
+            # keeping it saves re-solving the layout per frame (about half of a frame's cost)
+            figure.set_layout_engine("none")
     return path
 
 

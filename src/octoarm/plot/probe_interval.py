@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib as mpl
+from matplotlib.ticker import LogLocator
 import numpy as np
 import xarray as xr
 
@@ -87,6 +88,11 @@ def figure_probe_interval(ds: xr.Dataset, path) -> Path:
             ax.set_xscale("log")
             if log:
                 ax.set_yscale("log")
+            for axis in (ax.xaxis, ax.yaxis) if log else (ax.xaxis,):
+                # at most ~8 labelled decades and minor ticks at 2 and 5: the C/dt^2 asymptote spans
+                # up to 20 decades, and every minor tick there made the figure take seconds to draw
+                axis.set_major_locator(LogLocator(numticks=8))
+                axis.set_minor_locator(LogLocator(subs=(2.0, 5.0), numticks=8))
             ax.grid(alpha=0.3, which="both")
             if ci == 0:
                 ax.set_ylabel(label)
