@@ -69,7 +69,6 @@ from octoarm.stiffness.interface import OctopusArmModel
 from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
 from octoarm.stiffness.linear import linear_response_stiffness
 from octoarm.stiffness.probe import (
-    DEFAULT_DIRECTIONS,
     DEFAULT_DURATION_S,
     DEFAULT_FORCE_N,
     ProbeSettings,
@@ -263,13 +262,14 @@ def _case_results(case: ProbeCase, settings: ProbeIntervalSettings, sites: np.nd
     finite, err_major = [], []
     for dt in settings.finite_intervals_s:
         m = OctopusArmModel(case.params, probe_steps=settings.probe_steps(dt))
-        # one time per compiled call: chunk = this time's pushed copies, no padded copies
-        probe = ProbeSettings(force_n=settings.force_n, duration_s=dt,
-                              chunk_size=sites.size * DEFAULT_DIRECTIONS)
-        field = measure_stiffness(m, states, acts, sites, probe, progress=False)
+        # every site with the default batching, then the requested ones: the same compiled probe
+        # as the reaching and bending studies' (one compilation less in `octoarm reproduce`)
+        probe = ProbeSettings(force_n=settings.force_n, duration_s=dt)
+        every = np.arange(m.n_sites)
+        field = measure_stiffness(m, states, acts, every, probe, progress=False)
         fits = [stiffness_field(field.probes, variant=v) for v in range(len(out["variants"]))]
-        finite.append(np.stack([np.asarray(f.K[0]) for f in fits], axis=1))  # (S, V, 2, 2)
-        err_major.append(np.stack([np.asarray(f.fit.eig_error_major[0]) for f in fits], axis=1))
+        finite.append(np.stack([np.asarray(f.K[0])[sites] for f in fits], axis=1))  # (S, V, 2, 2)
+        err_major.append(np.stack([np.asarray(f.fit.eig_error_major[0])[sites] for f in fits], axis=1))
         bar.update(1)
     out["finite_K"] = np.stack(finite, axis=-3)
     out["finite_eig_error_major"] = np.stack(err_major, axis=-1)

@@ -19,9 +19,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib as mpl
-from matplotlib.ticker import LogLocator
 import numpy as np
 import xarray as xr
+from matplotlib.ticker import LogLocator
 
 from octoarm.plot.stiffness import _figure, _save
 
