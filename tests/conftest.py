@@ -1,6 +1,29 @@
-"""Test configuration: 64-bit floats and strict dtype promotion, as STYLE.md asks."""
+"""Test configuration: 64-bit floats and strict dtype promotion, as STYLE.md asks; shared fixtures."""
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+def _random_arm_state(params, seed, position_noise_m=2e-4):
+    """A perturbed, moving, activated and loaded arm state: (pos m, vel m/s, activations, load N).
+
+    The base boundary stays at rest where it is clamped.
+    """
+    rng = np.random.default_rng(seed)
+    pos = params.rest_positions + position_noise_m * rng.standard_normal(params.rest_positions.shape)
+    pos = pos.at[0].set(params.rest_positions[0])
+    vel = jnp.asarray(0.05 * rng.standard_normal(pos.shape)).at[0].set(0.0)
+    act = jnp.asarray(rng.uniform(0.0, 1.0, 3 * params.n_segments + 1))
+    load = jnp.asarray(0.01 * rng.standard_normal(pos.shape))
+    return pos, vel, act, load
+
+
+@pytest.fixture
+def random_arm_state():
+    """``make(params, seed, position_noise_m=2e-4) -> (pos, vel, act, load)``, see :func:`_random_arm_state`."""
+    return _random_arm_state

@@ -17,20 +17,10 @@ JACOBIAN_RTOL = 1e-12
 FD_RTOL = 1e-5
 
 
-def _random_state(params, seed):
-    rng = np.random.default_rng(seed)
-    pos = params.rest_positions + 2e-4 * rng.standard_normal(params.rest_positions.shape)
-    pos = pos.at[0].set(params.rest_positions[0])
-    vel = jnp.asarray(0.05 * rng.standard_normal(pos.shape)).at[0].set(0.0)
-    act = jnp.asarray(rng.uniform(0.0, 1.0, 3 * params.n_segments + 1))
-    ext = jnp.asarray(0.01 * rng.standard_normal(pos.shape))
-    return pos, vel, act, ext
-
-
 @pytest.mark.parametrize("n_segments", [1, 3, 6])
-def test_structured_jacobian_equals_jacfwd(n_segments):
+def test_structured_jacobian_equals_jacfwd(n_segments, random_arm_state):
     params = tapered_arm(n_segments, length_m=0.012 * n_segments, width_tip_m=0.008)
-    pos, vel, act, ext = _random_state(params, n_segments)
+    pos, vel, act, ext = random_arm_state(params, n_segments)
     n = pos.size
 
     def flat_acc(y):

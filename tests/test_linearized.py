@@ -20,24 +20,20 @@ RTOL = 1e-12
 N_COLUMNS = 7
 
 
-def _state(params, seed):
+def _tangents(seed, shape):
+    """N_COLUMNS tangent columns for positions (m), velocities (m/s) and loads (N)."""
     rng = np.random.default_rng(seed)
-    pos = params.rest_positions + 3e-4 * rng.standard_normal(params.rest_positions.shape)
-    pos = pos.at[0].set(params.rest_positions[0])
-    vel = jnp.asarray(0.05 * rng.standard_normal(pos.shape)).at[0].set(0.0)
-    act = jnp.asarray(rng.uniform(0.0, 1.0, 3 * params.n_segments + 1))
-    load = jnp.asarray(0.01 * rng.standard_normal(pos.shape))
-    tangents = [jnp.asarray(rng.standard_normal((N_COLUMNS,) + pos.shape)) * s for s in (1e-3, 1e-2, 1e-2)]
-    return pos, vel, act, load, tangents
+    return [jnp.asarray(rng.standard_normal((N_COLUMNS,) + shape)) * s for s in (1e-3, 1e-2, 1e-2)]
 
 
 @pytest.mark.parametrize("drag_area", list(DragArea))
 @pytest.mark.parametrize("drag_velocity", list(DragVelocity))
 @pytest.mark.parametrize("law", [HillMuscleLaw(), LinearMuscleLaw()], ids=["hill", "linear"])
-def test_linearized_equals_jvp(drag_area, drag_velocity, law):
+def test_linearized_equals_jvp(drag_area, drag_velocity, law, random_arm_state):
     params = tapered_arm(5, length_m=0.06, width_tip_m=0.008, drag_area=drag_area,
                          drag_velocity=drag_velocity, muscle_law=law)
-    pos, vel, act, load, (dq, dv, dl) = _state(params, 3)
+    pos, vel, act, load = random_arm_state(params, 3, position_noise_m=3e-4)
+    dq, dv, dl = _tangents(3, pos.shape)
 
     def one(a, b, c):
         return jax.jvp(lambda q, w, f: acceleration(params, q, w, act, f), (pos, vel, load), (a, b, c))[1]
@@ -50,10 +46,11 @@ def test_linearized_equals_jvp(drag_area, drag_velocity, law):
     assert float(jnp.max(jnp.abs(got[:, 0]))) == 0.0  # the clamped base does not move
 
 
-def test_linearized_matches_finite_difference():
+def test_linearized_matches_finite_difference(random_arm_state):
     """Independent of AD: central differences of the acceleration along one tangent."""
     params = tapered_arm(4, length_m=0.048, width_tip_m=0.008)
-    pos, vel, act, load, (dq, dv, dl) = _state(params, 11)
+    pos, vel, act, load = random_arm_state(params, 11, position_noise_m=3e-4)
+    dq, dv, dl = _tangents(11, pos.shape)
     lin = linearize_acceleration(params, pos, vel, act, load).apply(dq[:1], dv[:1], dl[:1])[0]
     eps = 1e-6
 
