@@ -23,7 +23,7 @@ derivatives of per-element functions: 2 + 2 for the muscles, 16 for drag, all
 elements at once) and the primal pressure;
 :meth:`LinearizedAcceleration.apply` then costs a few small products per
 column. It equals ``jax.jvp`` of :func:`acceleration` to rounding
-(tests/test_linearized.py) at about a third of its cost per column, which is
+(tests/test_linearized.py) at less than half its cost per column, which is
 what makes the exact small-force limit (:mod:`octoarm.stiffness.linear`)
 fast: that recursion needs the derivative at 6 stage points per step for the
 2 S tangent columns of S probe sites.

@@ -30,8 +30,8 @@ coefficients a, c of :mod:`octoarm.sim.integrators`),
 
 with u_i the unpushed copy's stage points, J_f(u_i) du_i the directional
 derivative of the vector field there (:mod:`octoarm.model.linearized`,
-equal to ``jax.jvp`` of the acceleration at a third of its cost) and b(u_i) = (0, d acc / d load . dload)
-the force's direct effect. :func:`linear_response_stiffness` evaluates this
+equal to ``jax.jvp`` of the acceleration at less than half its cost) and
+b(u_i) = (0, d acc / d load . dload) the force's direct effect. :func:`linear_response_stiffness` evaluates this
 recursion directly: one unpushed primal run per time, the 2 S tangents of its
 S sites batched as columns of one array, every time of a chunk ``vmap``-ed in
 one compiled call, and W_n^-1 applied as a dense matrix product. No pushed
