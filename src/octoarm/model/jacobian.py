@@ -8,9 +8,10 @@ By the chain rule, with p_bar = p(y) held fixed,
 The two bracketed functions are *local*: the nodal part at boundary i depends
 only on boundaries i-1..i+1 (muscles, drag and area gradients of the two
 adjacent segments), the segment part k only on boundaries k-1..k+2. Their
-Jacobians are therefore recovered exactly from 4 x 8 = 32 forward-mode
-directional derivatives (boundaries coloured modulo 4, 8 coordinates per
-boundary) instead of 8(N+1); the dense coupling through the pressure is one
+Jacobians are therefore recovered exactly from 4 x 8 = 32 directional
+derivatives (boundaries coloured modulo 4, 8 coordinates per boundary)
+instead of 8(N+1), each a few products with the element blocks of
+:func:`octoarm.model.linearized.linearize_acceleration`; the dense coupling through the pressure is one
 tridiagonal solve with 8(N+1) right-hand sides. The result equals
 ``jax.jacfwd`` of :func:`octoarm.model.forces.acceleration` to rounding
 (tested), at a fraction of its cost.
@@ -18,12 +19,12 @@ tridiagonal solve with 8(N+1) right-hand sides. The result equals
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from octoarm.model import geometry
-from octoarm.model.forces import _pressure_solve, pressure_matrix, unconstrained_parts
+from octoarm.model.forces import _pressure_solve
+from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.params import ArmParams
 
 N_COLORS = 4  # segment rows reach boundaries k-1..k+2: four consecutive boundaries
@@ -38,20 +39,9 @@ def acceleration_jacobian(
         external = jnp.zeros_like(pos)
     nb = params.n_boundaries
     n = 4 * nb
-    _, fe, fd, fg, fdrag, grads, rhs = unconstrained_parts(params, pos, vel, activation, external)
-    p_bar = jnp.sum(_pressure_solve(params, grads, rhs), axis=1)
-
-    def local(pos_, vel_):
-        _, fe, fd, fg, fdrag, g, rhs = unconstrained_parts(params, pos_, vel_, activation, external)
-        nodal = fe + fd + fg + fdrag + external + geometry.scatter_corners(g * p_bar[:, None, None])
-        diag, off = pressure_matrix(params, g)
-        zero = jnp.zeros(1, dtype=p_bar.dtype)
-        s_p = (
-            diag * p_bar
-            + jnp.concatenate([off * p_bar[1:], zero])
-            + jnp.concatenate([zero, off * p_bar[:-1]])
-        )
-        return nodal, jnp.sum(rhs, axis=1) - s_p
+    # the local parts' derivatives, from the element blocks of the linearisation
+    lin = linearize_acceleration(params, pos, vel, activation, external)
+    grads = lin.grads
 
     # tangents: colour c perturbs every boundary j = c (mod 4) in coordinate m
     colour = jnp.arange(nb) % N_COLORS
@@ -62,7 +52,7 @@ def acceleration_jacobian(
     tangent = tangent.reshape(N_COLORS * COORDS, nb, COORDS)
     t_pos = tangent[..., :4].reshape(-1, nb, 2, 2)
     t_vel = tangent[..., 4:].reshape(-1, nb, 2, 2)
-    _, (d_nodal, d_seg) = jax.vmap(lambda tp, tv: jax.jvp(local, (pos, vel), (tp, tv)))(t_pos, t_vel)
+    d_nodal, d_seg = lin.local_tangent(t_pos, t_vel, jnp.zeros_like(t_pos))
     d_nodal = d_nodal.reshape(N_COLORS, COORDS, nb, 4)  # [colour, m, out boundary, out coord]
     d_seg = d_seg.reshape(N_COLORS, COORDS, nb - 1)  # [colour, m, out segment]
 

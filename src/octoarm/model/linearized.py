@@ -71,8 +71,14 @@ class LinearizedAcceleration(eqx.Module):
     def _g_minv(self, g, f):
         return jnp.sum(g * geometry.segment_corners(f * self.inverse_mass[..., None]), axis=(-1, -2))
 
-    def apply(self, dq, dqd, dload) -> Float[Array, "C N+1 2 2"]:
-        """d qdd (m/s^2) for C tangent columns dq (m), dqd (m/s), dload (N), each (C, N+1, 2, 2)."""
+    def local_tangent(self, dq, dqd, dload) -> tuple[Float[Array, "C N+1 2 2"], Float[Array, "C N"]]:
+        """The pressure-held parts of the derivative, for C columns (each (C, N+1, 2, 2)).
+
+        Returns (d[f + G^T p] (N), d[b - S p] (m^2/s^2)) with p held at its
+        value: the nodal and segment parts that
+        :func:`octoarm.model.jacobian.acceleration_jacobian` decompresses and
+        :meth:`apply` completes with the pressure response.
+        """
         n_cols = dq.shape[0]
         n_seg = self.pressure.shape[0]
         a1, a2 = jax.vmap(_muscle_endpoints)(dq)
@@ -103,9 +109,14 @@ class LinearizedAcceleration(eqx.Module):
         )
         dgt_p = geometry.scatter_corners(d_grads * self.pressure[:, None, None])
         d_sp = self._g_minv(d_grads, self.gt_p) + self._g_minv(self.grads, dgt_p)
-        dp = symmetric_tridiagonal_solve(self.s_diag, self.s_off, (db - d_sp).T).T  # (C, N)
+        return df + dgt_p, db - d_sp
+
+    def apply(self, dq, dqd, dload) -> Float[Array, "C N+1 2 2"]:
+        """d qdd (m/s^2) for C tangent columns dq (m), dqd (m/s), dload (N), each (C, N+1, 2, 2)."""
+        d_nodal, d_seg = self.local_tangent(dq, dqd, dload)
+        dp = symmetric_tridiagonal_solve(self.s_diag, self.s_off, d_seg.T).T  # (C, N)
         gt_dp = geometry.scatter_corners(self.grads[None] * dp[:, :, None, None])
-        return (df + dgt_p + gt_dp) * self.inverse_mass[..., None]
+        return (d_nodal + gt_dp) * self.inverse_mass[..., None]
 
 
 def _element_jacobian(fn, primals, n_out):
