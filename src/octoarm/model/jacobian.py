@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from octoarm.model import geometry
-from octoarm.model.forces import _pressure_solve
+from octoarm.model.forces import symmetric_tridiagonal_solve
 from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.params import ArmParams
 
@@ -75,7 +75,7 @@ def acceleration_jacobian(
         j_seg = j_seg.at[k, jc, :].add(jnp.where(valid[:, None], block, 0.0))
 
     # pressure coupling: dp = S^-1 J_seg; nodal force G^T dp
-    dp = _pressure_solve(params, grads, j_seg.reshape(nb - 1, nb * COORDS))  # (N, cols)
+    dp = symmetric_tridiagonal_solve(lin.s_diag, lin.s_off, j_seg.reshape(nb - 1, nb * COORDS))
     gt_dp = geometry.scatter_corners(grads[None] * dp.T[:, :, None, None])  # (cols, nb, 2, 2)
     total = j_nodal.reshape(n, nb * COORDS) + gt_dp.reshape(nb * COORDS, n).T
     acc_jac = total * jnp.repeat(params.inverse_mass.reshape(-1), 2)[:, None]

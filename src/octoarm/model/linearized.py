@@ -39,7 +39,6 @@ from jaxtyping import Array, Float
 from octoarm.model import geometry
 from octoarm.model.forces import (
     _muscle_endpoints,
-    _pressure_solve,
     _scatter_muscles,
     drag_corner_forces,
     muscle_state_from_spans,
@@ -164,8 +163,8 @@ def linearize_acceleration(
     cvel = geometry.segment_corners(vel)
     drag = _element_jacobian(lambda c, w: drag_corner_forces(params, c, w), (cpos, cvel), 8)
     _, f_el, f_damp, f_grav, f_drag, grads, rhs = unconstrained_parts(params, pos, vel, activation, load)
-    pressure = jnp.sum(_pressure_solve(params, grads, rhs), axis=1)
     diag, off = pressure_matrix(params, grads)
+    pressure = jnp.sum(symmetric_tridiagonal_solve(diag, off, rhs), axis=1)
     return LinearizedAcceleration(
         muscle_span=muscle[..., :2],
         muscle_rate=muscle[..., 2:],

@@ -107,8 +107,12 @@ class RosenbrockMatrix(eqx.Module):
     def solve(self, r: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
         """Solve (I/(h gamma) - J) k = r for k, J = [[0, I], [A_q, A_v]]."""
         n = r.shape[0] // 2
-        k_v = jsl.lu_solve(self.lu, r[n:] + self.a_q @ r[:n] / self.alpha)
+        k_v = self.solve_reduced(r[n:] + self.a_q @ r[:n] / self.alpha)
         return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
+
+    def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
+        """Solve (alpha I - A_v - A_q/alpha) x = b with the LU factors."""
+        return jsl.lu_solve(self.lu, b)
 
 
 def lu_inverse(lu) -> Array:
@@ -154,10 +158,9 @@ class InverseRosenbrockMatrix(RosenbrockMatrix):
 
     inverse: Array
 
-    def solve(self, r: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
-        n = r.shape[0] // 2
-        k_v = self.inverse @ (r[n:] + self.a_q @ r[:n] / self.alpha)
-        return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
+    def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
+        """x = inverse @ b."""
+        return self.inverse @ b
 
     @classmethod
     def of(cls, matrix: RosenbrockMatrix) -> InverseRosenbrockMatrix:

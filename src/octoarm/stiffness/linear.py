@@ -132,16 +132,10 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
 
     def step(carry, _):
         y, dy = carry
-        matrix = integrators.rosenbrock_matrix(acc_ref, 0.0, y, h, jac)
-        w_inv = integrators.lu_inverse(matrix.lu)
-        alpha = matrix.alpha
-        # W^-1 of the full stage system applied to columns r = (r_q, r_v):
-        # k_v = W^-1 (r_v + A_q r_q / alpha), k_q = (r_q + k_v) / alpha
-        w_q = w_inv @ matrix.a_q / alpha
-
-        def solve_cols(r):
-            k_v = r[:, n:] @ w_inv.T + r[:, :n] @ w_q.T
-            return jnp.concatenate([(r[:, :n] + k_v) / alpha, k_v], axis=1)
+        # the estimator's own stage matrix (integrate_fixed_shared), applied to every column
+        matrix = integrators.InverseRosenbrockMatrix.of(
+            integrators.rosenbrock_matrix(acc_ref, 0.0, y, h, jac))
+        solve_cols = jax.vmap(matrix.solve)
 
         def stage(i, carry):
             ks, dks = carry
