@@ -107,42 +107,89 @@ class RosenbrockMatrix(eqx.Module):
     def solve(self, r: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
         """Solve (I/(h gamma) - J) k = r for k, J = [[0, I], [A_q, A_v]]."""
         n = r.shape[0] // 2
-        k_v = self.solve_reduced(r[n:] + self.a_q @ r[:n] / self.alpha)
-        return jnp.concatenate([(r[:n] + k_v) / self.alpha, k_v])
+        return jnp.concatenate(self.solve_split(r[:n], r[n:]))
+
+    def solve_split(self, r_q, r_v) -> tuple[Array, Array]:
+        """:meth:`solve` with r = (r_q, r_v) given and k = (k_q, k_v) returned in halves.
+
+        Each half is (n,) or (n, C) for C right-hand sides at once.
+        """
+        k_v = self.solve_reduced(r_v + self.a_q @ r_q / self.alpha)
+        return (r_q + k_v) / self.alpha, k_v
 
     def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         """Solve (alpha I - A_v - A_q/alpha) x = b with the LU factors."""
         return jsl.lu_solve(self.lu, b)
 
 
+def _row_lower_inverse(lower) -> Array:
+    """Inverse of a small lower-triangular matrix by forward substitution, one row per iteration."""
+    n = lower.shape[0]
+    eye = jnp.eye(n, dtype=lower.dtype)
+
+    def row(i, x):  # x_i = (e_i - L_i x) / L_ii, rows above i already final
+        return x.at[i].set((eye[i] - lower[i] @ x + lower[i, i] * x[i]) / lower[i, i])
+
+    return jax.lax.fori_loop(0, n, row, jnp.zeros_like(lower))
+
+
+def triangular_inverse(lower, levels: int = 2) -> Array:
+    """Inverse of lower-triangular matrices (..., n, n) with non-zero diagonal, blockwise.
+
+    The diagonal blocks of size n / 2^levels are inverted together (one
+    ``fori_loop`` of n / 2^levels rows, ``vmap``-ed over the blocks), then
+    merged pairwise, [[A, 0], [C, B]]^-1 = [[A^-1, 0], [-B^-1 C A^-1, B^-1]],
+    with matrix products: n / 2^levels sequential steps instead of n. Falls
+    back to fewer levels where n is not divisible.
+    """
+    n = lower.shape[-1]
+    while levels > 0 and (n % 2**levels or n // 2**levels < 2):
+        levels -= 1
+    size = n // 2**levels
+    starts = range(0, n, size)
+    leaves = jnp.stack([lower[..., r : r + size, r : r + size] for r in starts], axis=-3)
+    flat = leaves.reshape((-1, size, size))
+    blocks = list(jnp.moveaxis(jax.vmap(_row_lower_inverse)(flat).reshape(leaves.shape), -3, 0))
+    while len(blocks) > 1:
+        merged = []
+        for j in range(0, len(blocks), 2):
+            a_inv, b_inv = blocks[j], blocks[j + 1]
+            r = j * size
+            c = lower[..., r + size : r + 2 * size, r : r + size]
+            zero = jnp.zeros_like(a_inv)
+            top = jnp.concatenate([a_inv, zero], axis=-1)
+            bottom = jnp.concatenate([-(b_inv @ (c @ a_inv)), b_inv], axis=-1)
+            merged.append(jnp.concatenate([top, bottom], axis=-2))
+        blocks = merged
+        size *= 2
+    return blocks[0]
+
+
 def lu_inverse(lu) -> Array:
     """A^-1 from the LAPACK factors (lu, pivots) of ``jax.scipy.linalg.lu_factor`` (P A = L U).
 
-    Forward and back substitution on the identity, one row per ``fori_loop``
-    iteration, in plain XLA operations: LAPACK's multi-right-hand-side
-    triangular solve (``lu_solve`` of an identity) ran 50-100 times slower on
-    the shared 2-core machine (OpenBLAS threads spinning against other
-    processes), and the inverse is then applied to every tangent column as
-    one matrix product (:class:`InverseRosenbrockMatrix`).
+    A^-1 = U^-1 L^-1 P, with both triangular inverses from
+    :func:`triangular_inverse` (U^-1 as the flipped inverse of the lower
+    triangular J U J, J the reversal, both computed together), in plain XLA
+    operations. LAPACK's multi-right-hand-side triangular solve (``lu_solve``
+    of an identity) ran 50-100 times slower on the shared 2-core machine
+    (OpenBLAS threads spinning against other processes), and a row-by-row
+    substitution (2n sequential steps) cost 18 % of the exact small-force
+    limit; the inverse is then applied to every tangent column as one matrix
+    product (:class:`InverseRosenbrockMatrix`).
     """
     factors, pivots = lu
     n = factors.shape[0]
     eye = jnp.eye(n, dtype=factors.dtype)
-    lower = jnp.tril(factors, -1)
-    upper = jnp.triu(factors)
-    # P: apply LAPACK's row interchanges (row i swapped with pivots[i], in order) to I
+    unit_lower = jnp.tril(factors, -1) + eye
+    flipped_upper = jnp.triu(factors)[::-1, ::-1]  # lower triangular
+    inv = triangular_inverse(jnp.stack([unit_lower, flipped_upper]))
+    l_inv, u_inv = inv[0], inv[1][::-1, ::-1]
+    # P = I[perm] (LAPACK's row interchanges, row i swapped with pivots[i], in order), so
+    # L^-1 P = L^-1[:, perm^-1]: a column gather instead of a matrix product
     perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
-    p_eye = eye[perm]
-
-    def forward(i, x):  # L x = P, L unit lower: x_i = p_i - L_i x
-        return x.at[i].set(p_eye[i] - lower[i] @ x)
-
-    def backward(j, x):  # U z = x, row i = n - 1 - j
-        i = n - 1 - j
-        return x.at[i].set((x[i] - upper[i] @ x + upper[i, i] * x[i]) / upper[i, i])
-
-    x = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(factors))
-    return jax.lax.fori_loop(0, n, backward, x)
+    inv_perm = jnp.zeros_like(perm).at[perm].set(jnp.arange(n, dtype=perm.dtype))
+    return u_inv @ l_inv[:, inv_perm]
 
 
 class InverseRosenbrockMatrix(RosenbrockMatrix):
