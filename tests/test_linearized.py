@@ -21,9 +21,15 @@ N_COLUMNS = 7
 
 
 def _tangents(seed, shape):
-    """N_COLUMNS tangent columns for positions (m), velocities (m/s) and loads (N)."""
+    """N_COLUMNS tangent columns for positions (m), velocities (m/s) and loads (N), columns first."""
     rng = np.random.default_rng(seed)
     return [jnp.asarray(rng.standard_normal((N_COLUMNS,) + shape)) * s for s in (1e-3, 1e-2, 1e-2)]
+
+
+def _apply(lin, *columns_first):
+    """``lin.apply`` (node-major, columns last) on columns-first tangents, result columns first."""
+    out = lin.apply(*(jnp.moveaxis(t, 0, -1) for t in columns_first))
+    return jnp.moveaxis(out, -1, 0)
 
 
 @pytest.mark.parametrize("drag_area", list(DragArea))
@@ -39,7 +45,7 @@ def test_linearized_equals_jvp(drag_area, drag_velocity, law, random_arm_state):
         return jax.jvp(lambda q, w, f: acceleration(params, q, w, act, f), (pos, vel, load), (a, b, c))[1]
 
     expected = jax.vmap(one)(dq, dv, dl)
-    got = linearize_acceleration(params, pos, vel, act, load).apply(dq, dv, dl)
+    got = _apply(linearize_acceleration(params, pos, vel, act, load), dq, dv, dl)
     scale = float(jnp.max(jnp.abs(expected)))
     assert scale > 0
     assert float(jnp.max(jnp.abs(got - expected))) <= RTOL * scale
@@ -51,7 +57,7 @@ def test_linearized_matches_finite_difference(random_arm_state):
     params = tapered_arm(4, length_m=0.048, width_tip_m=0.008)
     pos, vel, act, load = random_arm_state(params, 11, position_noise_m=3e-4)
     dq, dv, dl = _tangents(11, pos.shape)
-    lin = linearize_acceleration(params, pos, vel, act, load).apply(dq[:1], dv[:1], dl[:1])[0]
+    lin = _apply(linearize_acceleration(params, pos, vel, act, load), dq[:1], dv[:1], dl[:1])[0]
     eps = 1e-6
 
     def acc(s):

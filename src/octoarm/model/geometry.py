@@ -49,7 +49,16 @@ def corner_polygon_areas(c: Float[Array, "... N 4 2"]) -> Float[Array, "... N"]:
 
 def corner_area_gradients(pos: Float[Array, "... N+1 2 2"]) -> Float[Array, "... N 4 2"]:
     """dA_k / d(corner j) for the four corners of every segment (m), MODEL.md 5.2."""
-    c = segment_corners(pos)
+    return corner_gradient_form(segment_corners(pos))
+
+
+def corner_gradient_form(c: Float[Array, "... N 4 2"]) -> Float[Array, "... N 4 2"]:
+    """The area-gradient formula of MODEL.md 5.2 applied to any corner vectors c (..., N, 4, 2).
+
+    Returns g_j = ((c_(j+1),y - c_(j-1),y)/2, (c_(j-1),x - c_(j+1),x)/2): for corner
+    positions, dA/d(corner j). Since G is linear in the positions, sum_j G_j(dq) . a_j
+    = sum_j g_j(a) . dq_j for any corner vectors a.
+    """
     nxt = jnp.roll(c, -1, axis=-2)
     prv = jnp.roll(c, 1, axis=-2)
     gx = 0.5 * (nxt[..., 1] - prv[..., 1])

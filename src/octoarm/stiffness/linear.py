@@ -30,12 +30,21 @@ coefficients a, c of :mod:`octoarm.sim.integrators`),
 
 with u_i the unpushed copy's stage points, J_f(u_i) du_i the directional
 derivative of the vector field there (:mod:`octoarm.model.linearized`,
-equal to ``jax.jvp`` of the acceleration at less than half its cost) and
-b(u_i) = (0, d acc / d load . dload) the force's direct effect. :func:`linear_response_stiffness` evaluates this
-recursion directly: one unpushed primal run per time, the 2 S tangents of its
-S sites batched as columns of one array, every time of a chunk ``vmap``-ed in
-one compiled call, and W_n^-1 applied as a dense matrix product. No pushed
-primal copy is run (at zero force it equals the unpushed one). Other models,
+equal to ``jax.jvp`` of the acceleration at a fraction of its cost) and
+b(u_i) = (0, d acc / d load . dload) the force's direct effect.
+:func:`linear_response_stiffness` evaluates this recursion directly:
+
+* one unpushed primal run per time, the 2 S tangents of its S sites batched
+  as the trailing (contiguous) axis of one (n, 2 S) array per half of the
+  state, every time of a chunk ``vmap``-ed in one compiled call;
+* one linearisation per stage point gives the primal vector field, the
+  tangent field and, at stage 1 (u_1 = y_n), the step's exact Jacobian;
+* the six stages are unrolled, so the tableau's coefficients are constants
+  and its zeros cost nothing (a ``fori_loop`` over stacked stage arrays
+  re-read all six arrays per stage: 25 % slower, 6 s less compilation);
+* W_n^-1 is applied as a dense matrix product (``InverseRosenbrockMatrix``).
+
+No pushed primal copy is run (at zero force it equals the unpushed one). Other models,
 and the arm with ``shared_jacobian=False`` (where the exact per-copy matrix
 does depend on the force), go through ``jax.linearize`` of the model's own
 ``run_batch``, which gives the limit of whatever that method computes.
@@ -51,15 +60,17 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.model.jacobian import jacobian_from_linearization
 from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
 from octoarm.sim import integrators
-from octoarm.sim.schedules import ConstantActivation
-from octoarm.sim.simulate import arm_acceleration_fn, arm_jacobian_fn
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.probe import DEFAULT_DURATION_S, check_sites
 
 DEFAULT_TIME_CHUNK = 25  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
+# XLA CPU: hand only the matrix products to YNNPACK, not the elementwise work around them
+# (10 % faster for the tangent recursion; jaxlib pinned in pyproject.toml)
+XLA_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
 
 
 class LinearResponse(eqx.Module):
@@ -107,9 +118,6 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     shape = params.rest_positions.shape
     n = params.rest_positions.size
     n_s = sites.shape[0]
-    schedule = ConstantActivation(activation)
-    acc_ref = arm_acceleration_fn(params, schedule, None)
-    jac = arm_jacobian_fn(params, schedule, None)
     h = duration_s / model.probe_steps
     zero_load = model.zero_load()
 
@@ -117,48 +125,68 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     col_site = jnp.repeat(sites, 2)
     col_dir = jnp.tile(jnp.eye(2, dtype=jnp.float64), (n_s, 1))
     dloads = jax.vmap(model.point_load)(col_site, col_dir)  # (C, N+1, 2, 2)
+    # the tangents are node-major with the column axis last (2n, C): every operation of the
+    # recursion is then a wide vector operation or a matrix product over the columns
+    dloads_cols = jnp.moveaxis(dloads, 0, -1)  # (N+1, 2, 2, C)
 
-    def field_tangent(u, du):
-        # J_f(u) du + b for every column, by the blockwise linearisation (= jax.jvp, cheaper)
-        lin = linearize_acceleration(params, u[:n].reshape(shape), u[n:].reshape(shape),
-                                     activation, zero_load)
-        cols = du.shape[0]
-        dacc = lin.apply(du[:, :n].reshape((cols,) + shape), du[:, n:].reshape((cols,) + shape),
-                         dloads)
-        return jnp.concatenate([du[:, n:], dacc.reshape(cols, n)], axis=1)
+    def linearize(u):
+        return linearize_acceleration(params, u[:n].reshape(shape), u[n:].reshape(shape),
+                                      activation, zero_load)
 
-    a_mat = jnp.asarray(integrators._A_MAT)
-    c_mat = jnp.asarray(integrators._C_MAT)
+    def field(lin, u):
+        # the vector field (v, acc) at stage point u, from the linearisation's primal part
+        return jnp.concatenate([u[n:], lin.acceleration.ravel()])
+
+    def field_tangent(lin, du_q, du_v):
+        # d acc = J_f(u) du + b for every column, by the blockwise linearisation (= jax.jvp)
+        cols = du_q.shape[-1]
+        dacc = lin.apply(du_q.reshape(shape + (cols,)), du_v.reshape(shape + (cols,)), dloads_cols)
+        return dacc.reshape(n, cols)
+
+    a_mat = integrators._A_MAT
+    c_mat = integrators._C_MAT
+
+    def combine(coeffs, terms, start, scale=1.0):
+        # start + scale sum_j coeffs[j] terms[j], the tableau's zeros skipped (static coefficients)
+        out = start
+        for c, t in zip(coeffs, terms):
+            if c != 0.0:
+                out = out + (c * scale) * t
+        return out
 
     def step(carry, _):
-        y, dy = carry
-        # the estimator's own stage matrix (integrate_fixed_shared), applied to every column
-        matrix = integrators.InverseRosenbrockMatrix.of(
-            integrators.rosenbrock_matrix(acc_ref, 0.0, y, h, jac))
-        solve_cols = jax.vmap(matrix.solve)
-
-        def stage(i, carry):
-            ks, dks = carry
-            u = y + a_mat[i] @ ks
-            du = dy + jnp.einsum("j,jcm->cm", a_mat[i], dks)
-            field = jnp.concatenate([u[n:], acc_ref(0.0, u[:n], u[n:])])
-            r = field + (c_mat[i] @ ks) / h  # autonomous: no df/dt term
-            dr = field_tangent(u, du) + jnp.einsum("j,jcm->cm", c_mat[i], dks) / h
-            return ks.at[i].set(matrix.solve(r)), dks.at[i].set(solve_cols(dr))
-
-        ks0 = jnp.zeros((6, 2 * n), dtype=y.dtype)
-        dks0 = jnp.zeros((6,) + dy.shape, dtype=y.dtype)
-        ks, dks = jax.lax.fori_loop(0, 6, stage, (ks0, dks0))
-        y_new = y + a_mat[5] @ ks + ks[5]
-        dy_new = dy + jnp.einsum("j,jcm->cm", a_mat[5], dks) + dks[5]
-        return (y_new, dy_new), None
+        y, dy_q, dy_v = carry
+        ks, dkq, dkv = [], [], []
+        for i in range(6):  # unrolled: static tableau coefficients, no stage bookkeeping arrays
+            u = combine(a_mat[i, :i], ks, y)
+            lin = linearize(u)
+            if i == 0:
+                # u_1 = y_n: the estimator's own stage matrix (integrate_fixed_shared), from the
+                # same exact Jacobian, applied to every column
+                matrix = integrators.InverseRosenbrockMatrix.of(integrators.rosenbrock_matrix(
+                    None, 0.0, y, h, lambda t, q, v, lin=lin: jacobian_from_linearization(lin)))
+            du_q = combine(a_mat[i, :i], dkq, dy_q)
+            du_v = combine(a_mat[i, :i], dkv, dy_v)
+            r = combine(c_mat[i, :i], ks, field(lin, u), 1.0 / h)  # autonomous: no df/dt term
+            dr_q = combine(c_mat[i, :i], dkq, du_v, 1.0 / h)
+            dr_v = combine(c_mat[i, :i], dkv, field_tangent(lin, du_q, du_v), 1.0 / h)
+            ks.append(matrix.solve(r))
+            k_q, k_v = matrix.solve_split(dr_q, dr_v)
+            dkq.append(k_q)
+            dkv.append(k_v)
+        y_new = combine(a_mat[5, :5], ks, y) + ks[5]
+        dy_q_new = combine(a_mat[5, :5], dkq, dy_q) + dkq[5]
+        dy_v_new = combine(a_mat[5, :5], dkv, dy_v) + dkv[5]
+        return (y_new, dy_q_new, dy_v_new), None
 
     y0 = state.flat()
-    dy0 = jnp.zeros((2 * n_s, 2 * n), dtype=y0.dtype)
-    (y_end, dy_end), _ = jax.lax.scan(step, (y0, dy0), None, length=model.probe_steps)
+    dy0 = jnp.zeros((n, 2 * n_s), dtype=y0.dtype)
+    (y_end, dy_q_end, dy_v_end), _ = jax.lax.scan(step, (y0, dy0, dy0), None,
+                                                   length=model.probe_steps)
+    dy_end = jnp.concatenate([dy_q_end, dy_v_end], axis=0)
 
     end = ArmState.from_flat(y_end, shape)
-    d_end = ArmState.from_flat(dy_end, shape)  # batched over the columns
+    d_end = ArmState.from_flat(dy_end.T, shape)  # batched over the columns
 
     def outputs(s, d_state, dload):
         def f(st, load):
@@ -172,7 +200,7 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     return j_x, j_f
 
 
-@eqx.filter_jit
+@eqx.filter_jit(compiler_options=XLA_CPU_OPTIONS)
 def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sites, duration_s):
     """The arm's fast path for a chunk of times (leading axis), one compiled call."""
     return jax.vmap(lambda st, act: _arm_tangent_probe(model, st, act, sites, duration_s))(
