@@ -38,7 +38,9 @@ b(u_i) = (0, d acc / d load . dload) the force's direct effect.
   as the trailing (contiguous) axis of one (n, 2 S) array per half of the
   state, every time of a chunk ``vmap``-ed in one compiled call;
 * one linearisation per stage point gives the primal vector field, the
-  tangent field and, at stage 1 (u_1 = y_n), the step's exact Jacobian;
+  tangent field and, at stage 1 (u_1 = y_n), the step's exact Jacobian
+  (one nested ``filter_jit``, so JAX traces it once, not six times: 2 s of
+  tracing instead of 5.4 s in every new process);
 * the six stages are unrolled, so the tableau's coefficients are constants
   and its zeros cost nothing (a ``fori_loop`` over stacked stage arrays
   re-read all six arrays per stage: 25 % slower, 6 s less compilation);
@@ -129,19 +131,15 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     # recursion is then a wide vector operation or a matrix product over the columns
     dloads_cols = jnp.moveaxis(dloads, 0, -1)  # (N+1, 2, 2, C)
 
-    def linearize(u):
-        return linearize_acceleration(params, u[:n].reshape(shape), u[n:].reshape(shape),
-                                      activation, zero_load)
-
-    def field(lin, u):
-        # the vector field (v, acc) at stage point u, from the linearisation's primal part
-        return jnp.concatenate([u[n:], lin.acceleration.ravel()])
-
-    def field_tangent(lin, du_q, du_v):
-        # d acc = J_f(u) du + b for every column, by the blockwise linearisation (= jax.jvp)
+    @eqx.filter_jit  # traced once, called at all six stages (JAX tracing of the unrolled steps)
+    def evaluate(params, u, du_q, du_v, activation, dloads_cols):
+        # one linearisation at stage point u: the vector field (v, acc) there, the tangent field
+        # d acc = J_f(u) du + b of every column (= jax.jvp, cheaper), and the linearisation itself
+        lin = linearize_acceleration(params, u[:n].reshape(shape), u[n:].reshape(shape),
+                                     activation, zero_load)
         cols = du_q.shape[-1]
         dacc = lin.apply(du_q.reshape(shape + (cols,)), du_v.reshape(shape + (cols,)), dloads_cols)
-        return dacc.reshape(n, cols)
+        return lin, jnp.concatenate([u[n:], lin.acceleration.ravel()]), dacc.reshape(n, cols)
 
     a_mat = integrators._A_MAT
     c_mat = integrators._C_MAT
@@ -159,17 +157,17 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
         ks, dkq, dkv = [], [], []
         for i in range(6):  # unrolled: static tableau coefficients, no stage bookkeeping arrays
             u = combine(a_mat[i, :i], ks, y)
-            lin = linearize(u)
+            du_q = combine(a_mat[i, :i], dkq, dy_q)
+            du_v = combine(a_mat[i, :i], dkv, dy_v)
+            lin, field, dacc = evaluate(params, u, du_q, du_v, activation, dloads_cols)
             if i == 0:
                 # u_1 = y_n: the estimator's own stage matrix (integrate_fixed_shared), from the
                 # same exact Jacobian, applied to every column
                 matrix = integrators.InverseRosenbrockMatrix.of(integrators.rosenbrock_matrix(
                     None, 0.0, y, h, lambda t, q, v, lin=lin: jacobian_from_linearization(lin)))
-            du_q = combine(a_mat[i, :i], dkq, dy_q)
-            du_v = combine(a_mat[i, :i], dkv, dy_v)
-            r = combine(c_mat[i, :i], ks, field(lin, u), 1.0 / h)  # autonomous: no df/dt term
+            r = combine(c_mat[i, :i], ks, field, 1.0 / h)  # autonomous: no df/dt term
             dr_q = combine(c_mat[i, :i], dkq, du_v, 1.0 / h)
-            dr_v = combine(c_mat[i, :i], dkv, field_tangent(lin, du_q, du_v), 1.0 / h)
+            dr_v = combine(c_mat[i, :i], dkv, dacc, 1.0 / h)
             ks.append(matrix.solve(r))
             k_q, k_v = matrix.solve_split(dr_q, dr_v)
             dkq.append(k_q)
