@@ -65,3 +65,21 @@ def test_second_run_reuses_every_study(quick_run, capsys):
     printed = capsys.readouterr().out
     for name in STUDY_NAMES:
         assert f"{name}: reused" in printed, printed
+
+
+def test_study_in_second_process_equals_in_process(quick_run, tmp_path):
+    """The second process of ``reproduce`` computes exactly what this one does (theory study)."""
+    from octoarm.experiments.reproduce import _run_timed, second_process_pool
+
+    reach = quick_run / "reaching.nc"
+    here, there = tmp_path / "here", tmp_path / "there"
+    local, _ = _run_timed("theory", here, True, True, False, reach)
+    with second_process_pool() as pool:
+        remote, _ = pool.submit(_run_timed, "theory", there, True, True, False, reach).result()
+    assert not remote.reused and remote.dataset_path.parent == there
+    with xr.open_dataset(local.dataset_path, engine="h5netcdf") as a, \
+            xr.open_dataset(remote.dataset_path, engine="h5netcdf") as b:
+        assert set(a.data_vars) == set(b.data_vars)
+        for var in a.data_vars:
+            np.testing.assert_array_equal(a[var].values, b[var].values, err_msg=var)
+    assert [c.to_dict() for c in local.comparisons] == [c.to_dict() for c in remote.comparisons]

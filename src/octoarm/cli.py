@@ -221,13 +221,17 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="coarse, fast versions of every study")
     parser.add_argument("--force", action="store_true", help="recompute every study even if current")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument("--workers", type=int, choices=(1, 2), default=2,
+                        help="2 (default): bending and probe-interval run in a second process "
+                             "beside the other studies; 1: every study here, one after the other")
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
     """``octoarm reproduce``: every study of the paper into DIR, then DIR/report.html."""
     from octoarm.experiments.reproduce import reproduce
 
-    reproduce(args.output, quick=args.quick, force=args.force, progress=not args.no_progress)
+    reproduce(args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
+              workers=args.workers)
     return EXIT_OK
 
 

@@ -2,7 +2,17 @@
 
 The studies run in order (reaching, bending, theory, robustness,
 probe-interval), each into the same folder through its runner
-(:mod:`octoarm.experiments.common`). A study whose netCDF file is current
+(:mod:`octoarm.experiments.common`). With ``workers=2`` (the default) the
+studies of :data:`SECOND_PROCESS` (bending, probe-interval) run in a second
+Python process beside the others: one process alone keeps the 2 cores only
+about 1.3-1.5 busy on average (tracing, single-threaded compilation and
+figure drawing leave one idle), so the pair finishes sooner. Bending needs
+nothing from the others; probe-interval starts once the reaching study has
+written its file. The second process shows no progress bars of its own (they
+would interleave); its studies print one line each when they finish. The
+results are the same as in one process (each study's computation does not
+depend on where it runs; tests/test_reproduce.py compares a study run both
+ways). A study whose netCDF file is current
 (same configuration, settings and ``quick``) is read back, not recomputed;
 so a run interrupted part way keeps the studies it finished, and the next
 run resumes with the first one missing. ``force`` recomputes all of them.
@@ -24,6 +34,8 @@ from octoarm.io.atomic import write_text_atomic
 
 #: The studies in the order they run; each takes (out_dir, quick, force, progress, reaching).
 STUDY_NAMES = ("reaching", "bending", "theory", "robustness", "probe_interval")
+#: Studies that run in the second process when ``workers=2``; the others run in this one.
+SECOND_PROCESS = ("bending", "probe_interval")
 
 
 def _runner(name: str) -> Callable[..., StudyOutput]:
@@ -37,12 +49,51 @@ def _runner(name: str) -> Callable[..., StudyOutput]:
     return lambda out, q, f, p, r: run(out, quick=q, force=f, progress=p, reaching_dataset=r)
 
 
+def _worker_setup(cache_dir: str | None, min_compile_s: float) -> None:
+    """The second process: same float64 and compile-cache settings as the first."""
+    import jax
+
+    import octoarm  # noqa: F401  (enables float64)
+
+    if cache_dir:
+        jax.config.update("jax_compilation_cache_dir", cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+
+
+def second_process_pool():
+    """A one-process pool for studies run beside this process, with this process's JAX settings.
+
+    Spawned, not forked: this process already runs XLA's threads. Its
+    ``submit(_run_timed, name, out, quick, force, progress, reaching)``
+    returns a future of (StudyOutput, wall time s).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import jax
+
+    cache_dir = jax.config.jax_compilation_cache_dir
+    min_s = float(jax.config.jax_persistent_cache_min_compile_time_secs)
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_setup, initargs=(cache_dir, min_s))
+
+
+def _run_timed(name: str, out: Path, quick: bool, force: bool, progress: bool, reaching):
+    """Run study ``name`` (in either process); return (output, wall time s)."""
+    start = time.perf_counter()
+    res = _runner(name)(out, quick, force, progress, reaching)
+    return res, time.perf_counter() - start
+
+
 def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bool = True,
-              studies: tuple[str, ...] = STUDY_NAMES) -> dict[str, StudyOutput]:
+              studies: tuple[str, ...] = STUDY_NAMES, workers: int = 2) -> dict[str, StudyOutput]:
     """Run (or reuse) every study into ``out_dir`` and write ``report.html``; return the outputs.
 
     ``studies``: a subset of :data:`STUDY_NAMES` (the report covers those
-    run). Wall times (s) per study are in ``reproduce_summary.json``.
+    run). ``workers``: 1 runs every study in this process, one after the
+    other; 2 runs :data:`SECOND_PROCESS` in a second process beside the
+    rest (module docstring). Wall times (s) per study are in
+    ``reproduce_summary.json``.
     """
     from octoarm.io.netcdf import read_dataset
     from octoarm.report.html import write_report
@@ -50,22 +101,54 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
     unknown = [s for s in studies if s not in STUDY_NAMES]
     if unknown:
         raise ValueError(f"unknown studies {unknown}; known: {list(STUDY_NAMES)}")
+    if workers not in (1, 2):
+        raise ValueError(f"workers must be 1 or 2, got {workers!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     outputs: dict[str, StudyOutput] = {}
     wall: dict[str, float] = {}
-    reaching_ds = None
-    for i, name in enumerate(studies, 1):
-        print(f"[{i}/{len(studies)}] {name} ...", flush=True)
-        start = time.perf_counter()
-        res = _runner(name)(out, quick, force, progress, reaching_ds)
-        wall[name] = time.perf_counter() - start
-        outputs[name] = res
-        if name == "reaching":
-            reaching_ds = read_dataset(res.dataset_path)
+    number = {name: i for i, name in enumerate(studies, 1)}
+    total = len(studies)
+
+    def done(name, res, seconds, where=""):
+        outputs[name], wall[name] = res, seconds
         state = "reused" if res.reused else "computed"
-        print(f"[{i}/{len(studies)}] {name}: {state} in {wall[name]:.1f} s -> {res.dataset_path.name}",
-              flush=True)
+        print(f"[{number[name]}/{total}] {name}: {state}{where} in {seconds:.1f} s -> "
+              f"{res.dataset_path.name}", flush=True)
+
+    second = [s for s in studies if workers == 2 and s in SECOND_PROCESS]
+    pool = second_process_pool() if second else None
+    futures = {}
+
+    def submit(name, reaching_path):
+        print(f"[{number[name]}/{total}] {name} ... (second process)", flush=True)
+        futures[name] = pool.submit(_run_timed, name, out, quick, force, False, reaching_path)
+
+    try:
+        reaching_ds = None
+        reaching_path = None
+        for name in second:  # those needing the reach wait for it
+            if name == "bending" or "reaching" not in studies:
+                submit(name, None)
+        for name in studies:
+            if name in second:
+                continue
+            print(f"[{number[name]}/{total}] {name} ...", flush=True)
+            res, seconds = _run_timed(name, out, quick, force, progress, reaching_ds)
+            done(name, res, seconds)
+            if name == "reaching":
+                reaching_path = res.dataset_path
+                reaching_ds = read_dataset(reaching_path)
+                for other in second:
+                    if other not in futures:
+                        submit(other, reaching_path)
+        for name in second:
+            res, seconds = futures[name].result()
+            done(name, res, seconds, " (second process)")
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    outputs = {name: outputs[name] for name in studies}
     report = write_report(out / "report.html", outputs, quick=quick, wall_s=wall)
     payload = {
         "quick": bool(quick),
