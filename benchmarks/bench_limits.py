@@ -7,7 +7,8 @@ Run: ``.venv/bin/python benchmarks/bench_limits.py``.
 2. The exact small-force limit (:func:`octoarm.stiffness.linear.linear_response_stiffness`,
    2 forward-mode tangents per site through the shared-matrix probe run) for
    the 100 times x 20 sites: a first call on one chunk of times (compilation
-   included), then the whole map, timed after compilation.
+   included), a first whole map (it compiles the post-processing of 100
+   times, about 0.5 s), then the whole map again, timed after compilation.
 3. The 16-direction estimator (:func:`octoarm.stiffness.probe.measure_stiffness`,
    17 runs per site) on the same states in the same run: a first call on one
    time (compilation), then the whole map.
@@ -86,9 +87,11 @@ def main():
     chunk = np.arange(DEFAULT_TIME_CHUNK)
 
     _, lin_first = _timed(lambda: linear_response_stiffness(model, *_take(states, acts, chunk), sites))
+    # a first whole map compiles the rest (the (T, S) post-processing of T = 100 times)
+    _, lin_map_first = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
     lin, lin_warm = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
-    print(f"small-force limit map: first call ({chunk.size} times) {lin_first:.1f} s, "
-          f"whole map {lin_warm:.2f} s")
+    print(f"small-force limit map: first call ({chunk.size} times) {lin_first:.1f} s, first whole "
+          f"map {lin_map_first:.2f} s, whole map after compilation {lin_warm:.2f} s")
 
     settings = ProbeSettings()
     one = np.arange(1)
@@ -113,6 +116,7 @@ def main():
         "map_times": N_TIMES,
         "map_sites": int(sites.size),
         "small_force_limit_first_call_s": lin_first,
+        "small_force_limit_first_map_s": lin_map_first,
         "small_force_limit_map_s": lin_warm,
         "estimator_16_directions_first_call_s": est_first,
         "estimator_16_directions_map_s": est_warm,

@@ -24,7 +24,7 @@ for drag, all elements at once), assembles them into banded nodal blocks
 (boundary i from boundaries i-1, i, i+1) and explicit segment rows, and
 solves for the primal pressure and S^-1 together.
 :meth:`LinearizedAcceleration.apply` then costs a few banded stencils and a
-20 x 20 matrix product per batch of columns: with the column axis last, each
+N x N matrix product per batch of columns: with the column axis last, each
 stencil is one vector loop over the columns on XLA CPU. It equals
 ``jax.jvp`` of :func:`acceleration` to rounding (tests/test_linearized.py) at
 a fraction of its cost per column, which is what makes the exact small-force
@@ -138,9 +138,8 @@ class LinearizedAcceleration(eqx.Module):
         vector loop per output (the scatters and the reductions over short
         inner axes of a corner-by-corner form ran 3-8 times slower per
         element on XLA CPU). Returns (d[f + G^T p] (N), d[b - S p]
-        (m^2/s^2)) with p held at its value: the nodal and segment parts that
-        :func:`octoarm.model.jacobian.acceleration_jacobian` decompresses and
-        :meth:`apply` completes with the pressure response.
+        (m^2/s^2)) with p held at its value, which :meth:`apply` completes with
+        the pressure response.
         """
         nb = dq.shape[0]
         xp = dq.reshape(nb, 4, -1)

@@ -37,8 +37,10 @@ b(u_i) = (0, d acc / d load . dload) the force's direct effect.
 * one unpushed primal run per time, the 2 S tangents of its S sites batched
   as the trailing (contiguous) axis of one (n, 2 S) array per half of the
   state, every time of a chunk ``vmap``-ed in one compiled call;
-* one linearisation per stage point gives the primal vector field, the
-  tangent field and, at stage 1 (u_1 = y_n), the step's exact Jacobian
+* one linearisation per stage point gives the primal vector field (equal to
+  the estimator's :func:`octoarm.model.forces.acceleration` to rounding: the
+  pressure's parts are summed in another order), the tangent field and, at
+  stage 1 (u_1 = y_n), the step's exact Jacobian
   (one nested ``filter_jit``, so JAX traces it once, not six times: 2 s of
   tracing instead of 5.4 s in every new process);
 * the six stages are unrolled, so the tableau's coefficients are constants
