@@ -36,6 +36,8 @@ from octoarm.io.atomic import write_text_atomic
 STUDY_NAMES = ("reaching", "bending", "theory", "robustness", "probe_interval")
 #: Studies that run in the second process when ``workers=2``; the others run in this one.
 SECOND_PROCESS = ("bending", "probe_interval")
+#: Studies that take the reaching study's dataset (and so start after it).
+NEEDS_REACHING = ("theory", "robustness", "probe_interval")
 
 
 def _runner(name: str) -> Callable[..., StudyOutput]:
@@ -44,20 +46,18 @@ def _runner(name: str) -> Callable[..., StudyOutput]:
 
     module = importlib.import_module(f"octoarm.experiments.{name}")
     run = getattr(module, f"run_{name}_study")
-    if name in ("reaching", "bending"):
+    if name not in NEEDS_REACHING:
         return lambda out, q, f, p, r: run(out, quick=q, force=f, progress=p)
     return lambda out, q, f, p, r: run(out, quick=q, force=f, progress=p, reaching_dataset=r)
 
 
-def _worker_setup(cache_dir: str | None, min_compile_s: float) -> None:
+def _worker_setup(cache_dir: str | None) -> None:
     """The second process: same float64 and compile-cache settings as the first."""
-    import jax
-
     import octoarm  # noqa: F401  (enables float64)
+    from octoarm.cli import enable_compile_cache
 
     if cache_dir:
-        jax.config.update("jax_compilation_cache_dir", cache_dir)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+        enable_compile_cache(cache_dir)
 
 
 def second_process_pool():
@@ -72,10 +72,9 @@ def second_process_pool():
 
     import jax
 
-    cache_dir = jax.config.jax_compilation_cache_dir
-    min_s = float(jax.config.jax_persistent_cache_min_compile_time_secs)
     return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_setup, initargs=(cache_dir, min_s))
+                               initializer=_worker_setup,
+                               initargs=(jax.config.jax_compilation_cache_dir,))
 
 
 def _run_timed(name: str, out: Path, quick: bool, force: bool, progress: bool, reaching):
@@ -126,9 +125,8 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
 
     try:
         reaching_ds = None
-        reaching_path = None
         for name in second:  # those needing the reach wait for it
-            if name == "bending" or "reaching" not in studies:
+            if name not in NEEDS_REACHING or "reaching" not in studies:
                 submit(name, None)
         for name in studies:
             if name in second:
@@ -137,11 +135,10 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
             res, seconds = _run_timed(name, out, quick, force, progress, reaching_ds)
             done(name, res, seconds)
             if name == "reaching":
-                reaching_path = res.dataset_path
-                reaching_ds = read_dataset(reaching_path)
+                reaching_ds = read_dataset(res.dataset_path)
                 for other in second:
                     if other not in futures:
-                        submit(other, reaching_path)
+                        submit(other, res.dataset_path)
         for name in second:
             res, seconds = futures[name].result()
             done(name, res, seconds, " (second process)")

@@ -11,7 +11,7 @@ adjacent segments), the segment part k only on boundaries k-1..k+2.
 :func:`octoarm.model.linearized.linearize_acceleration` holds them as banded
 blocks, and :meth:`~octoarm.model.linearized.LinearizedAcceleration.apply`
 evaluates d qdd for many tangent columns at once as banded stencils and one
-tridiagonal solve. The Jacobian is that map applied to the 2n unit tangents:
+product with a dense S^-1. The Jacobian is that map applied to the 2n unit tangents:
 each of its stencils is then one wide vector loop over 2n = 8(N+1) columns,
 cheaper on XLA CPU than recovering the local parts from 32 coloured
 directional derivatives and scattering them into the dense matrix (the

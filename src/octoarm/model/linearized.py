@@ -45,10 +45,9 @@ from jaxtyping import Array, Float
 from octoarm.model import geometry
 from octoarm.model.forces import (
     _muscle_endpoints,
+    _pressure_solve,
     drag_corner_forces,
     muscle_state_from_spans,
-    pressure_matrix,
-    symmetric_tridiagonal_solve,
     unconstrained_parts,
 )
 from octoarm.model.params import ArmParams
@@ -223,10 +222,9 @@ def linearize_acceleration(
     cvel = geometry.segment_corners(vel)
     drag = _element_jacobian(lambda c, w: drag_corner_forces(params, c, w), (cpos, cvel), 8)
     _, f_el, f_damp, f_grav, f_drag, grads, rhs = unconstrained_parts(params, pos, vel, activation, load)
-    diag, off = pressure_matrix(params, grads)
-    n = diag.shape[0]
+    n = grads.shape[0]
     # the primal pressure's four parts and S^-1 from one solve
-    solved = symmetric_tridiagonal_solve(diag, off, jnp.concatenate([rhs, jnp.eye(n, dtype=rhs.dtype)], 1))
+    solved = _pressure_solve(params, grads, jnp.concatenate([rhs, jnp.eye(n, dtype=rhs.dtype)], 1))
     pressure = jnp.sum(solved[:, : rhs.shape[1]], axis=1)
 
     pattern = jnp.asarray(_segment_pattern(), dtype=pos.dtype)  # (17, 128)
@@ -237,7 +235,8 @@ def linearize_acceleration(
     # d(b - S p) = -G(dq) M^-1 (f + G^T p) - G M^-1 d[f + G^T p] - 2 G(qd) dqd
     #              - 2 zeta omega (G(dq) qd + G dqd) - omega^2 G dq   (corner by corner)
     total = f_el + f_damp + f_grav + f_drag + load + geometry.scatter_corners(grads * pressure[:, None, None])
-    accel_corners = geometry.segment_corners(total * params.inverse_mass[..., None])
+    acc = total * params.inverse_mass[..., None]
+    accel_corners = geometry.segment_corners(acc)
     zw = params.baumgarte_zeta * params.baumgarte_omega
     seg_pos = (-geometry.corner_gradient_form(accel_corners) - 2.0 * zw * geometry.corner_gradient_form(cvel)
                - params.baumgarte_omega**2 * grads)
@@ -261,20 +260,20 @@ def linearize_acceleration(
                   + _pad_nodes(part(blk, _SECOND, _SECOND), 1, 0) + cross_blk)
         upper = _pad_nodes(part(blk, _FIRST, _SECOND), 0, 1)  # boundary i from i + 1
         bands.append(jnp.stack([lower, middle, upper]))
-    sp = seg_pos.reshape(n, 8)
-    sv = seg_vel.reshape(n, 8)
-    g8 = grads.reshape(n, 8)
+    def by_boundary(corner_values):  # (N, 8) -> (2, N, 4): first, second boundary of each segment
+        return jnp.stack([_take(corner_values, _FIRST, 1), _take(corner_values, _SECOND, 1)])
+
+    g_first, g_second = by_boundary(grads.reshape(n, 8))
     return LinearizedAcceleration(
         band_pos=bands[0],
         band_vel=bands[1],
-        seg_pos=jnp.stack([_take(sp, _FIRST, 1), _take(sp, _SECOND, 1)]),
-        seg_vel=jnp.stack([_take(sv, _FIRST, 1), _take(sv, _SECOND, 1)]),
-        g_minv=jnp.stack([_take(g_minv, _FIRST, 1), _take(g_minv, _SECOND, 1)]),
-        gt_nodes=jnp.stack([_pad_nodes(_take(g8, _FIRST, 1), 0, 1),
-                            _pad_nodes(_take(g8, _SECOND, 1), 1, 0)]),
+        seg_pos=by_boundary(seg_pos.reshape(n, 8)),
+        seg_vel=by_boundary(seg_vel.reshape(n, 8)),
+        g_minv=by_boundary(g_minv),
+        gt_nodes=jnp.stack([_pad_nodes(g_first, 0, 1), _pad_nodes(g_second, 1, 0)]),
         pressure=pressure,
         grads=grads,
         s_inverse=solved[:, rhs.shape[1] :],
         inverse_mass=params.inverse_mass,
-        acceleration=total * params.inverse_mass[..., None],
+        acceleration=acc,
     )

@@ -127,8 +127,8 @@ def _row_lower_inverse(lower) -> Array:
     n = lower.shape[0]
     eye = jnp.eye(n, dtype=lower.dtype)
 
-    def row(i, x):  # x_i = (e_i - L_i x) / L_ii, rows above i already final
-        return x.at[i].set((eye[i] - lower[i] @ x + lower[i, i] * x[i]) / lower[i, i])
+    def row(i, x):  # x_i = (e_i - L_i x) / L_ii: rows from i on are still zero
+        return x.at[i].set((eye[i] - lower[i] @ x) / lower[i, i])
 
     return jax.lax.fori_loop(0, n, row, jnp.zeros_like(lower))
 
@@ -227,9 +227,15 @@ def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMa
         jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
     else:
         jac = jac_fn(t, y[:n], y[n:])
+    return rosenbrock_matrix_from_jacobian(jac, h)
+
+
+def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h) -> RosenbrockMatrix:
+    """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s)."""
+    n = jac.shape[0]
     a_q, a_v = jac[:, :n], jac[:, n:]
     alpha = 1.0 / (h * GAMMA)
-    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=y.dtype) - a_v - a_q / alpha)
+    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=jac.dtype) - a_v - a_q / alpha)
     return RosenbrockMatrix(lu, a_q, alpha)
 
 

@@ -165,8 +165,8 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
             if i == 0:
                 # u_1 = y_n: the estimator's own stage matrix (integrate_fixed_shared), from the
                 # same exact Jacobian, applied to every column
-                matrix = integrators.InverseRosenbrockMatrix.of(integrators.rosenbrock_matrix(
-                    None, 0.0, y, h, lambda t, q, v, lin=lin: jacobian_from_linearization(lin)))
+                matrix = integrators.InverseRosenbrockMatrix.of(
+                    integrators.rosenbrock_matrix_from_jacobian(jacobian_from_linearization(lin), h))
             r = combine(c_mat[i, :i], ks, field, 1.0 / h)  # autonomous: no df/dt term
             dr_q = combine(c_mat[i, :i], dkq, du_v, 1.0 / h)
             dr_v = combine(c_mat[i, :i], dkv, dacc, 1.0 / h)
