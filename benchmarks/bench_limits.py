@@ -9,6 +9,9 @@ Run: ``.venv/bin/python benchmarks/bench_limits.py``.
    the 100 times x 20 sites: a first call on one chunk of times (compilation
    included), a first whole map (it compiles the post-processing of 100
    times, about 0.5 s), then the whole map again, timed after compilation.
+   Importing octoarm gives JAX one CPU device per core and the map splits
+   each chunk's times over them; the same map is also timed in a second
+   process with one device (``JAX_NUM_CPU_DEVICES=1``) for the ratio.
 3. The 16-direction estimator (:func:`octoarm.stiffness.probe.measure_stiffness`,
    17 runs per site) on the same states in the same run: a first call on one
    time (compilation), then the whole map.
@@ -37,6 +40,9 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -68,6 +74,38 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+def _time_limit_map(model, states, acts, sites):
+    """(result, first call on one chunk, first whole map, whole map after compilation) (s)."""
+    chunk = np.arange(DEFAULT_TIME_CHUNK)
+    _, first = _timed(lambda: linear_response_stiffness(model, *_take(states, acts, chunk), sites))
+    # a first whole map compiles the rest (the (T, S) post-processing of T = 100 times)
+    _, map_first = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
+    lin, warm = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
+    return lin, first, map_first, warm
+
+
+def _limit_map_on_one_device(states, acts) -> dict:
+    """The same map timed in a second process with one CPU device (``JAX_NUM_CPU_DEVICES=1``)."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "states.npz"
+        np.savez(path, positions=np.asarray(states.positions), velocities=np.asarray(states.velocities),
+                 activations=np.asarray(acts))
+        env = dict(os.environ, JAX_NUM_CPU_DEVICES="1")
+        out = subprocess.run([sys.executable, __file__, "--one-device-map", str(path)], env=env,
+                             check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _one_device_map(path: str) -> None:
+    data = np.load(path)
+    params, _, _, _ = build_run(parse_config(REACHING_DEFAULT_CONFIG))
+    model = OctopusArmModel(params)
+    states = ArmState(jax.numpy.asarray(data["positions"]), jax.numpy.asarray(data["velocities"]))
+    _, first, _, warm = _time_limit_map(model, states, jax.numpy.asarray(data["activations"]),
+                                        np.arange(model.n_sites))
+    print(json.dumps({"devices": len(jax.devices()), "first_call_s": first, "map_s": warm}))
+
+
 def main():
     threads = os.environ.get("OPENBLAS_NUM_THREADS")
     load = os.getloadavg()
@@ -85,13 +123,13 @@ def main():
     model = OctopusArmModel(params)
     sites = np.arange(model.n_sites)
     chunk = np.arange(DEFAULT_TIME_CHUNK)
-
-    _, lin_first = _timed(lambda: linear_response_stiffness(model, *_take(states, acts, chunk), sites))
-    # a first whole map compiles the rest (the (T, S) post-processing of T = 100 times)
-    _, lin_map_first = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
-    lin, lin_warm = _timed(lambda: linear_response_stiffness(model, states, acts, sites))
-    print(f"small-force limit map: first call ({chunk.size} times) {lin_first:.1f} s, first whole "
-          f"map {lin_map_first:.2f} s, whole map after compilation {lin_warm:.2f} s")
+    lin, lin_first, lin_map_first, lin_warm = _time_limit_map(model, states, acts, sites)
+    print(f"small-force limit map on {len(jax.devices())} CPU devices: first call ({chunk.size} "
+          f"times) {lin_first:.1f} s, first whole map {lin_map_first:.2f} s, whole map after "
+          f"compilation {lin_warm:.2f} s")
+    one_device = _limit_map_on_one_device(states, acts)
+    print(f"same on one CPU device (a second process): first call {one_device['first_call_s']:.1f} s, "
+          f"whole map after compilation {one_device['map_s']:.2f} s")
 
     settings = ProbeSettings()
     one = np.arange(1)
@@ -115,9 +153,13 @@ def main():
     rows = {
         "map_times": N_TIMES,
         "map_sites": int(sites.size),
+        "cpu_devices": len(jax.devices()),
         "small_force_limit_first_call_s": lin_first,
         "small_force_limit_first_map_s": lin_map_first,
         "small_force_limit_map_s": lin_warm,
+        "small_force_limit_one_device_first_call_s": one_device["first_call_s"],
+        "small_force_limit_one_device_map_s": one_device["map_s"],
+        "speedup_devices_vs_one_device": one_device["map_s"] / lin_warm,
         "estimator_16_directions_first_call_s": est_first,
         "estimator_16_directions_map_s": est_warm,
         "speedup_small_force_vs_estimator": est_warm / lin_warm,
@@ -145,4 +187,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--one-device-map":
+        _one_device_map(sys.argv[2])
+    else:
+        main()

@@ -59,3 +59,45 @@ def test_linear_limit_rejects_bad_interval(arm):
     params, states, acts = arm
     with pytest.raises(ValueError, match="duration_s.*-1"):
         linear_response_stiffness(OctopusArmModel(params), states, acts, [0], -1.0)
+
+
+def test_lu_factor_each_equals_batched_lapack_lu():
+    import jax
+    import jax.scipy.linalg as jsl
+
+    from octoarm.sim.integrators import lu_factor_each
+
+    rng = np.random.default_rng(3)
+    a = jnp.asarray(rng.standard_normal((2, 3, 6, 6)))
+    for got, want in [(jax.vmap(lu_factor_each)(a[0]), jsl.lu_factor(a[0])),
+                      (jax.vmap(jax.vmap(lu_factor_each))(a), jsl.lu_factor(a)),
+                      (lu_factor_each(a[0, 0]), jsl.lu_factor(a[0, 0]))]:
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_fast_path_split_over_devices_equals_generic_linearization(arm):
+    """The arm's tangent recursion, chunked, padded and split over the CPU devices, against
+    ``jax.linearize`` of the estimator's own batched probe run, one time per call."""
+    import jax
+
+    from octoarm.stiffness.linear import _linear_one_time, time_sharding
+
+    params, states, acts = arm
+    if len(jax.devices()) > 1:  # importing octoarm asks for one CPU device per core
+        assert time_sharding().num_devices == len(jax.devices())
+    rng = np.random.default_rng(5)
+    n_t = 3
+    pos = states.positions + 1e-4 * rng.standard_normal((n_t,) + states.positions.shape[1:])
+    pos = pos.at[:, 0].set(states.positions[0, 0])
+    vel = jnp.asarray(0.02 * rng.standard_normal(pos.shape)).at[:, 0].set(0.0)
+    many = ArmState(pos, vel)
+    act = jnp.asarray(rng.uniform(0.2, 0.9, (n_t, acts.shape[1])))
+    model = OctopusArmModel(params)
+    sites = np.array([1, 3])
+    fast = linear_response_stiffness(model, many, act, sites, time_chunk=2)  # 2 chunks, 1 padded
+    for i in range(n_t):
+        j_x, j_f = _linear_one_time(model, ArmState(pos[i], vel[i]), act[i], jnp.asarray(sites),
+                                    jnp.asarray(0.002))
+        np.testing.assert_allclose(fast.J_x[i], j_x, rtol=1e-9, atol=1e-9 * np.abs(j_x).max())
+        np.testing.assert_allclose(fast.J_F[i], j_f, rtol=1e-9, atol=1e-9 * np.abs(j_f).max())

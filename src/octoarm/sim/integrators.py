@@ -230,12 +230,42 @@ def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMa
     return rosenbrock_matrix_from_jacobian(jac, h)
 
 
-def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h) -> RosenbrockMatrix:
-    """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s)."""
+@jax.custom_batching.custom_vmap
+def lu_factor_each(a: Float[Array, "n n"]):
+    """``jax.scipy.linalg.lu_factor`` of one matrix per LAPACK call, also under ``vmap``.
+
+    Under ``vmap`` the batch is factorised by a sequential ``lax.map`` instead
+    of one batched LAPACK call (same factors). jaxlib's batched LAPACK kernels
+    (0.10.2) split the batch over XLA's intra-op thread pool and block a pool
+    thread until the pieces finish; two programs doing that at once on a
+    2-thread pool wait on each other forever (seen in ``gdb`` with a
+    computation sharded over two CPU devices; calling one compiled program
+    from two Python threads hung the same way). A single matrix per call
+    runs inline. On one device it costs about 4 % of the small-force
+    limit, which uses it (:mod:`octoarm.stiffness.linear`).
+    """
+    return jsl.lu_factor(a)
+
+
+@lu_factor_each.def_vmap
+def _lu_factor_each_vmap(axis_size, in_batched, a):
+    del axis_size
+    if not in_batched[0]:
+        return jsl.lu_factor(a), (False, False)
+    return jax.lax.map(lu_factor_each, a), (True, True)
+
+
+def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h, *,
+                                    lu_factor=jsl.lu_factor) -> RosenbrockMatrix:
+    """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s).
+
+    ``lu_factor``: the factorisation, ``jax.scipy.linalg.lu_factor`` or
+    :func:`lu_factor_each` (for programs that may run concurrently).
+    """
     n = jac.shape[0]
     a_q, a_v = jac[:, :n], jac[:, n:]
     alpha = 1.0 / (h * GAMMA)
-    lu = jsl.lu_factor(alpha * jnp.eye(n, dtype=jac.dtype) - a_v - a_q / alpha)
+    lu = lu_factor(alpha * jnp.eye(n, dtype=jac.dtype) - a_v - a_q / alpha)
     return RosenbrockMatrix(lu, a_q, alpha)
 
 

@@ -46,7 +46,12 @@ b(u_i) = (0, d acc / d load . dload) the force's direct effect.
 * the six stages are unrolled, so the tableau's coefficients are constants
   and its zeros cost nothing (a ``fori_loop`` over stacked stage arrays
   re-read all six arrays per stage: 25 % slower, 6 s less compilation);
-* W_n^-1 is applied as a dense matrix product (``InverseRosenbrockMatrix``).
+* W_n^-1 is applied as a dense matrix product (``InverseRosenbrockMatrix``);
+* a chunk's times are split over the CPU devices (:func:`time_sharding`),
+  one per core, which run their shares at once (1.45x on 2 cores: the
+  batched matrix products of one program run on one core). W_n is then
+  factorised one matrix per LAPACK call (:func:`octoarm.sim.integrators.lu_factor_each`):
+  jaxlib's batched LU deadlocks when two devices call it together.
 
 No pushed primal copy is run (at zero force it equals the unpushed one). Other models,
 and the arm with ``shared_jacobian=False`` (where the exact per-copy matrix
@@ -62,6 +67,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
 from octoarm.model.jacobian import jacobian_from_linearization
@@ -71,7 +77,7 @@ from octoarm.sim import integrators
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.probe import DEFAULT_DURATION_S, check_sites
 
-DEFAULT_TIME_CHUNK = 25  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
+DEFAULT_TIME_CHUNK = 50  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
 # XLA CPU: hand only the matrix products to YNNPACK, not the elementwise work around them
 # (10 % faster for the tangent recursion; jaxlib pinned in pyproject.toml)
 XLA_CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"}
@@ -166,7 +172,8 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
                 # u_1 = y_n: the estimator's own stage matrix (integrate_fixed_shared), from the
                 # same exact Jacobian, applied to every column
                 matrix = integrators.InverseRosenbrockMatrix.of(
-                    integrators.rosenbrock_matrix_from_jacobian(jacobian_from_linearization(lin), h))
+                    integrators.rosenbrock_matrix_from_jacobian(
+                        jacobian_from_linearization(lin), h, lu_factor=integrators.lu_factor_each))
             r = combine(c_mat[i, :i], ks, field, 1.0 / h)  # autonomous: no df/dt term
             dr_q = combine(c_mat[i, :i], dkq, du_v, 1.0 / h)
             dr_v = combine(c_mat[i, :i], dkv, dacc, 1.0 / h)
@@ -208,6 +215,23 @@ def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sit
     )
 
 
+def time_sharding() -> NamedSharding | None:
+    """How the arm's fast path splits a chunk's times over devices: every local CPU device.
+
+    ``None`` (one device, no split) unless JAX's default backend is the CPU
+    with more than one device. Importing octoarm asks JAX for one CPU device
+    per core (``jax_num_cpu_devices``, see :mod:`octoarm`); each device then
+    runs its share of the times on its own thread, which the single-device
+    program cannot: its batched matrix products run on one core.
+    """
+    if jax.default_backend() != "cpu":
+        return None
+    devices = jax.local_devices()
+    if len(devices) < 2:
+        return None
+    return NamedSharding(Mesh(np.array(devices), ("time",)), PartitionSpec("time"))
+
+
 def _take(tree, index):
     return jax.tree_util.tree_map(lambda a: a[index], tree)
 
@@ -228,7 +252,9 @@ def linear_response_stiffness(
     ``duration_s`` is dt_probe (s), a traced value (a new interval does not
     recompile). For an :class:`OctopusArmModel` with ``shared_jacobian``
     (the default) the tangent recursion of the module docstring runs
-    ``time_chunk`` times per compiled call (the last chunk padded); any
+    ``time_chunk`` times per compiled call (the last chunk padded), split
+    over the CPU devices (:func:`time_sharding`; the chunk is rounded up to
+    a multiple of their number); any
     other model goes through ``jax.linearize`` of its ``run_batch``, one
     time per call. Returns :class:`LinearResponse`: J_x (m/N), J_F (N/N) and
     K = -J_F J_x^-1 (N/m) for every static-force variant of the model.
@@ -247,10 +273,17 @@ def linear_response_stiffness(
     sites_j = jnp.asarray(sites_np)
     outs = []
     if isinstance(model, OctopusArmModel) and model.shared_jacobian:
-        chunk = min(int(time_chunk), n_t)
+        sharding = time_sharding()
+        n_dev = 1 if sharding is None else sharding.num_devices
+        chunk = -(-min(int(time_chunk), n_t) // n_dev) * n_dev  # a multiple of the devices
+
+        def place(tree):
+            return tree if sharding is None else jax.device_put(tree, sharding)
+
         for start in range(0, n_t, chunk):
             idx = jnp.asarray(np.arange(start, start + chunk).clip(max=n_t - 1))
-            res = _arm_linear_times(model, _take(states, idx), _take(activations, idx), sites_j, dur)
+            res = _arm_linear_times(model, place(_take(states, idx)),
+                                    place(_take(activations, idx)), sites_j, dur)
             m = min(chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
     else:
