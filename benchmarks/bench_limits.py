@@ -122,9 +122,8 @@ def main():
     acts = traj.activations
     model = OctopusArmModel(params)
     sites = np.arange(model.n_sites)
-    chunk = np.arange(DEFAULT_TIME_CHUNK)
     lin, lin_first, lin_map_first, lin_warm = _time_limit_map(model, states, acts, sites)
-    print(f"small-force limit map on {len(jax.devices())} CPU devices: first call ({chunk.size} "
+    print(f"small-force limit map on {len(jax.devices())} CPU devices: first call ({DEFAULT_TIME_CHUNK} "
           f"times) {lin_first:.1f} s, first whole map {lin_map_first:.2f} s, whole map after "
           f"compilation {lin_warm:.2f} s")
     one_device = _limit_map_on_one_device(states, acts)

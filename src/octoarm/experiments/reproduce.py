@@ -52,8 +52,8 @@ def _runner(name: str) -> Callable[..., StudyOutput]:
 
 
 def _worker_setup(cache_dir: str | None) -> None:
-    """The second process: same float64 and compile-cache settings as the first."""
-    import octoarm  # noqa: F401  (enables float64)
+    """The second process: same JAX settings as the first (float64, CPU devices, compile cache)."""
+    import octoarm  # noqa: F401  (float64 and one CPU device per core, as in the first)
     from octoarm.cli import enable_compile_cache
 
     if cache_dir:
