@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_probes.py
+	$(PY) benchmarks/bench_limits.py
 
 clean:
 	rm -rf $(VENV) out
