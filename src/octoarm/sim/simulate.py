@@ -117,18 +117,39 @@ class Trajectory(eqx.Module):
         return float(jnp.max(jnp.abs(self.area_relative_error)))
 
 
-@eqx.filter_jit
-def diagnostics(params: ArmParams, schedule, external, times, positions, velocities):
-    """Forces, areas and energies at saved states (vectorised over the time axis)."""
+#: Saved times per compiled call of :func:`diagnostics` in :func:`simulate` (the last call padded):
+#: one compilation serves every number of output times.
+DIAGNOSTICS_CHUNK = 64
 
-    def one(t, pos, vel):
-        a = schedule(t)
+
+@eqx.filter_jit
+def diagnostics(params: ArmParams, external, activations, positions, velocities):
+    """Forces, areas and energies at saved states and their activations (vectorised over time).
+
+    The activations are an argument, not the schedule, so that one
+    compilation serves every kind of schedule.
+    """
+
+    def one(a, pos, vel):
         fb = force_breakdown(params, pos, vel, a, external)
         area = geometry.segment_areas(pos)
         en = energies(params, pos, vel, a)
-        return a, fb, area, en
+        return fb, area, en
 
-    return jax.vmap(one)(times, positions, velocities)
+    return jax.vmap(one)(activations, positions, velocities)
+
+
+def _chunked_diagnostics(params: ArmParams, external, activations, positions, velocities):
+    """:func:`diagnostics` of T saved states (NumPy arrays), :data:`DIAGNOSTICS_CHUNK` per call."""
+    n_t = activations.shape[0]
+    parts = []
+    for start in range(0, n_t, DIAGNOSTICS_CHUNK):
+        idx = np.arange(start, start + DIAGNOSTICS_CHUNK).clip(max=n_t - 1)
+        out = diagnostics(params, external, jnp.asarray(activations[idx]),
+                          jnp.asarray(positions[idx]), jnp.asarray(velocities[idx]))
+        m = min(DIAGNOSTICS_CHUNK, n_t - start)
+        parts.append(jax.tree_util.tree_map(lambda a, m=m: np.asarray(a)[:m], out))
+    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
 
 
 def _failure(status: int, t_fail: float, worst: int, params: ArmParams) -> SimulationUnstable:
@@ -216,15 +237,16 @@ def simulate(
     finally:
         bar.close()
     y_all = np.concatenate(ys, axis=0)
-    states = ArmState.from_flat(jnp.asarray(y_all), params.rest_positions.shape)
-    a, fb, area, en = diagnostics(
-        params, schedule, external, jnp.asarray(times), states.positions, states.velocities
-    )
+    half = y_all.shape[1] // 2
+    shape = (y_all.shape[0],) + params.rest_positions.shape
+    positions, velocities = y_all[:, :half].reshape(shape), y_all[:, half:].reshape(shape)
+    states = ArmState(jnp.asarray(positions), jnp.asarray(velocities))
+    fb, area, en = _chunked_diagnostics(params, external, acts, positions, velocities)
     return Trajectory(
         times=jnp.asarray(times),
         positions=states.positions,
         velocities=states.velocities,
-        activations=a,
+        activations=jnp.asarray(acts),
         forces=fb,
         areas=area,
         area_relative_error=(area - params.rest_area) / params.rest_area,

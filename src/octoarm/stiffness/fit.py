@@ -61,7 +61,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from octoarm.stiffness.ellipse import antisymmetric_norm, symmetric_eig_2x2
+from octoarm.stiffness.ellipse import antisymmetric_norm, apply_in_chunks, symmetric_eig_2x2
 
 MIN_DIRECTIONS = 3  # n - 2 > 0 degrees of freedom are needed for the residual variance
 
@@ -123,12 +123,12 @@ def fit_stiffness(
     n_dir = dx.shape[-2]
     if n_dir < MIN_DIRECTIONS:
         raise ValueError(f"n_dir must be >= {MIN_DIRECTIONS}, got n_dir={n_dir}")
-    return _fit_stiffness(dx, dF_static)
+    return apply_in_chunks(_fit_stiffness, (dx, dF_static), (2, 2))
 
 
 @jax.jit
 def _fit_stiffness(dx, dF_static):
-    """Body of :func:`fit_stiffness` after the shape checks, compiled once per shape."""
+    """Body of :func:`fit_stiffness` after the shape checks (in chunks: one compilation)."""
     n_dir = dx.shape[-2]
     X = dx
     Y = -dF_static
