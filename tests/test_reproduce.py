@@ -1,15 +1,17 @@
 """``octoarm reproduce --quick`` end to end: every study's file and figure, every table row finite."""
 
+import argparse
 import json
 import math
 import re
+import shutil
 
 import numpy as np
 import pytest
 import xarray as xr
 
 from octoarm.cli import main
-from octoarm.experiments.reproduce import STUDY_NAMES
+from octoarm.experiments.reproduce import QUICK_STUDIES, STUDY_NAMES
 from octoarm.report.html import PAPER_FIGURES
 
 
@@ -29,7 +31,7 @@ def quick_run(tmp_path_factory):
 
 def test_every_study_file_and_figure_is_written(quick_run):
     summary = json.loads((quick_run / "reproduce_summary.json").read_text())
-    assert set(summary["studies"]) == set(STUDY_NAMES)
+    assert set(summary["studies"]) == set(QUICK_STUDIES)  # --quick: the paper's four studies
     for name, study in summary["studies"].items():
         nc = quick_run / study["dataset"]
         assert nc.stat().st_size > 0, name
@@ -63,8 +65,50 @@ def test_report_has_every_paper_figure_and_complete_finite_rows(quick_run):
 def test_second_run_reuses_every_study(quick_run, capsys):
     assert main(["reproduce", "--quick", "-o", str(quick_run), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    for name in STUDY_NAMES:
+    for name in QUICK_STUDIES:
         assert f"{name}: reused" in printed, printed
+
+
+def test_reaching_is_current_only_where_the_quick_run_wrote_it(quick_run, tmp_path):
+    """What decides whether ``reproduce`` compiles the probe kernel in its second process first."""
+    from octoarm.experiments.reaching import reaching_is_current
+
+    assert reaching_is_current(quick_run, quick=True)
+    assert not reaching_is_current(quick_run, quick=False)  # a full run would recompute it
+    assert not reaching_is_current(tmp_path, quick=True)
+
+
+def test_probe_interval_study_joins_a_quick_run(quick_run, tmp_path, capsys):
+    """``--studies all`` adds the probe-interval study to the quick run, reusing the other four."""
+    out = tmp_path / "all"
+    shutil.copytree(quick_run, out)
+    assert main(["reproduce", "--quick", "--studies", "all", "--workers", "1", "-o", str(out),
+                 "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    for name in QUICK_STUDIES:
+        assert f"{name}: reused" in printed, printed
+    assert "probe_interval: computed" in printed, printed
+    summary = json.loads((out / "reproduce_summary.json").read_text())
+    assert set(summary["studies"]) == set(STUDY_NAMES)
+    rows = summary["studies"]["probe_interval"]["comparisons"]
+    assert rows and all(c["octoarm"] for c in rows)
+    with xr.open_dataset(out / "probe_interval.nc", engine="h5netcdf") as ds:
+        for var in ("small_force_tangential_stiffness", "finite_tangential_stiffness",
+                    "relaxed_tangential_stiffness", "divergence_tangential"):
+            assert np.all(np.isfinite(ds[var].values)), var
+    page = (out / "report.html").read_text()
+    assert "was not run here" not in page and "relaxed limit" in page
+    assert "was not run here" in (quick_run / "report.html").read_text()
+
+
+def test_study_list_of_the_command_line():
+    from octoarm.cli import _study_list
+
+    assert _study_list("all") == STUDY_NAMES
+    assert _study_list("probe-interval, reaching") == ("reaching", "probe_interval")  # run order
+    for bad in ("", "reach", "reaching,,nope"):
+        with pytest.raises(argparse.ArgumentTypeError, match="known: reaching"):
+            _study_list(bad)
 
 
 def test_study_in_second_process_equals_in_process(quick_run, tmp_path):

@@ -218,7 +218,12 @@ def run_theory(args: argparse.Namespace) -> int:
 
 def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    parser.add_argument("--quick", action="store_true", help="coarse, fast versions of every study")
+    parser.add_argument("--quick", action="store_true",
+                        help="coarse, fast versions of the paper's four studies (reaching, bending, "
+                             "theory, robustness); the probe-interval study only with --studies")
+    parser.add_argument("--studies", type=_study_list, default=None, metavar="NAMES",
+                        help="comma-separated studies to run, or 'all' (default: all, or the "
+                             "paper's four with --quick)")
     parser.add_argument("--force", action="store_true", help="recompute every study even if current")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
     parser.add_argument("--workers", type=int, choices=(1, 2), default=2,
@@ -226,12 +231,25 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
                              "beside the other studies; 1: every study here, one after the other")
 
 
+def _study_list(text: str) -> tuple[str, ...]:
+    """``--studies``: 'all' or comma-separated names among the reproduction's studies."""
+    from octoarm.experiments.reproduce import STUDY_NAMES
+
+    names = STUDY_NAMES if text.strip() == "all" else tuple(
+        n.strip().replace("-", "_") for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in STUDY_NAMES]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown studies {unknown or [text]}; known: {', '.join(STUDY_NAMES)} or 'all'")
+    return tuple(n for n in STUDY_NAMES if n in names)
+
+
 def run_reproduce(args: argparse.Namespace) -> int:
     """``octoarm reproduce``: every study of the paper into DIR, then DIR/report.html."""
     from octoarm.experiments.reproduce import reproduce
 
     reproduce(args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-              workers=args.workers)
+              studies=args.studies, workers=args.workers)
     return EXIT_OK
 
 
@@ -333,6 +351,9 @@ COMMANDS: tuple[Command, ...] = (
 
 #: Where compiled kernels are kept between runs (JAX persistent compilation cache).
 DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "octoarm" / "jax"
+#: Kernels that compile faster than this (s) are not kept: the per-shape NumPy-like helpers.
+#: ``reproduce``'s second process loads what the first wrote (the probe, the fits, the ellipses).
+COMPILE_CACHE_MIN_S = 0.3
 
 
 def enable_compile_cache(folder: str) -> None:
@@ -343,7 +364,7 @@ def enable_compile_cache(folder: str) -> None:
 
     Path(folder).mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -123,12 +123,16 @@ def reuse_or_compute(
     run leaves either the old file or none, never a half-written one.
     """
     path = Path(path)
-    config = {**dict(config), "code_version": code_version()}
-    if not force and holds_config(path, config):
+    if not force and is_current(path, config):
         return read_dataset(path), True
     ds = compute()
-    write_dataset(ds, path, dict(config))
+    write_dataset(ds, path, {**dict(config), "code_version": code_version()})
     return read_dataset(path), False
+
+
+def is_current(path: Path, config: Mapping[str, Any]) -> bool:
+    """Whether :func:`reuse_or_compute` would reuse ``path`` for ``config`` (same code version too)."""
+    return holds_config(path, {**dict(config), "code_version": code_version()})
 
 
 def write_summary(out_dir: Path, name: str, summary: Mapping[str, Any],

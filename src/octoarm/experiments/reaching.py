@@ -17,7 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
+from octoarm.experiments.common import (
+    Comparison,
+    StudyOutput,
+    is_current,
+    reuse_or_compute,
+    write_summary,
+)
 from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
 from octoarm.io.trajectory import activation_front, segment_activation
 from octoarm.model.params import ArmParams
@@ -424,6 +430,31 @@ def reaching_setup(config: SimulationConfig | None = None, *, quick: bool = Fals
         "probe_steps": int(settings.probe_steps),
     }}
     return cfg, params, state0, schedule, settings, study_config
+
+
+def reaching_is_current(out_dir, *, quick: bool = False) -> bool:
+    """Whether ``out_dir/reaching.nc`` holds the default study (``quick`` or full) of this code."""
+    return is_current(Path(out_dir) / "reaching.nc", reaching_setup(quick=quick)[-1])
+
+
+def compile_reaching_probe(*, quick: bool = False) -> None:
+    """Compile the default reaching study's probe kernel by probing its initial state once.
+
+    Every site, the study's probe settings and steps: the same compiled
+    function (one time of 20 sites x 16 directions per call) that the
+    reaching and bending studies call. With JAX's persistent compilation
+    cache on (the command line's default), the kernel is written there, and
+    another process that needs it loads it instead of compiling it:
+    ``octoarm reproduce`` calls this first in its second process, while the
+    first simulates the reach (:mod:`octoarm.experiments.reproduce`).
+    """
+    from octoarm.stiffness.probe import probe as run_probes
+
+    _, params, state0, schedule, settings, _ = reaching_setup(quick=quick)
+    model = OctopusArmModel(params, probe_steps=settings.probe_steps)
+    states = ArmState(state0.positions[None], state0.velocities[None])
+    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    run_probes(model, states, activation, np.arange(model.n_sites), settings.probe, progress=False)
 
 
 def run_reaching_study(

@@ -2,11 +2,20 @@
 
 The studies run in order (reaching, bending, theory, robustness,
 probe-interval), each into the same folder through its runner
-(:mod:`octoarm.experiments.common`). With ``workers=2`` (the default) the
-studies of :data:`SECOND_PROCESS` (bending, probe-interval) run in a second
-Python process beside the others: one process alone keeps the 2 cores only
-about 1.3-1.5 busy on average (tracing, single-threaded compilation and
-figure drawing leave one idle), so the pair finishes sooner. Bending needs
+(:mod:`octoarm.experiments.common`). ``quick`` runs coarse versions of the
+paper's four studies (:data:`QUICK_STUDIES`); the probe-interval study (our
+measurement of the paper's unstated probe interval, not one of its
+experiments) runs in the full reproduction, or with ``studies``: compiling
+its own kernels took 29 s of a one-process cold quick run's 107 s. With
+``workers=2`` (the default) the studies of :data:`SECOND_PROCESS` (bending,
+probe-interval) run in a second Python process beside the others: one
+process alone keeps the 2 cores only about 1.3-1.5 busy on average (tracing, single-threaded compilation and
+figure drawing leave one idle), so the pair finishes sooner. When the
+reaching study is to be computed, the second process first compiles its
+probe kernel (:func:`octoarm.experiments.reaching.compile_reaching_probe`)
+while the first simulates the reach; with JAX's persistent compilation cache
+on (the command line's default) the first then loads the kernel instead of
+compiling it again, and bending, in the second, reuses it. Bending needs
 nothing from the others; probe-interval starts once the reaching study has
 written its file. The second process shows no progress bars of its own (they
 would interleave); its studies print one line each when they finish. The
@@ -34,6 +43,9 @@ from octoarm.io.atomic import write_text_atomic
 
 #: The studies in the order they run; each takes (out_dir, quick, force, progress, reaching).
 STUDY_NAMES = ("reaching", "bending", "theory", "robustness", "probe_interval")
+#: What ``quick`` runs by default: the paper's four studies. The probe-interval study (not one
+#: of the paper's experiments) compiles kernels no other study uses (module docstring).
+QUICK_STUDIES = ("reaching", "bending", "theory", "robustness")
 #: Studies that run in the second process when ``workers=2``; the others run in this one.
 SECOND_PROCESS = ("bending", "probe_interval")
 #: Studies that take the reaching study's dataset (and so start after it).
@@ -77,6 +89,13 @@ def second_process_pool():
                                initargs=(jax.config.jax_compilation_cache_dir,))
 
 
+def _compile_reaching_probe(quick: bool) -> None:
+    """Second process, first job: the reaching study's probe kernel, for the first to load."""
+    from octoarm.experiments.reaching import compile_reaching_probe
+
+    compile_reaching_probe(quick=quick)
+
+
 def _run_timed(name: str, out: Path, quick: bool, force: bool, progress: bool, reaching):
     """Run study ``name`` (in either process); return (output, wall time s)."""
     start = time.perf_counter()
@@ -85,18 +104,23 @@ def _run_timed(name: str, out: Path, quick: bool, force: bool, progress: bool, r
 
 
 def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bool = True,
-              studies: tuple[str, ...] = STUDY_NAMES, workers: int = 2) -> dict[str, StudyOutput]:
+              studies: tuple[str, ...] | None = None, workers: int = 2) -> dict[str, StudyOutput]:
     """Run (or reuse) every study into ``out_dir`` and write ``report.html``; return the outputs.
 
     ``studies``: a subset of :data:`STUDY_NAMES` (the report covers those
-    run). ``workers``: 1 runs every study in this process, one after the
+    run); default all of them, or :data:`QUICK_STUDIES` with ``quick``.
+    ``workers``: 1 runs every study in this process, one after the
     other; 2 runs :data:`SECOND_PROCESS` in a second process beside the
     rest (module docstring). Wall times (s) per study are in
     ``reproduce_summary.json``.
     """
+    from octoarm.experiments.reaching import reaching_is_current
     from octoarm.io.netcdf import read_dataset
     from octoarm.report.html import write_report
 
+    if studies is None:
+        studies = QUICK_STUDIES if quick else STUDY_NAMES
+    studies = tuple(studies)
     unknown = [s for s in studies if s not in STUDY_NAMES]
     if unknown:
         raise ValueError(f"unknown studies {unknown}; known: {list(STUDY_NAMES)}")
@@ -125,6 +149,9 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
 
     try:
         reaching_ds = None
+        warm_up = None
+        if pool is not None and "reaching" in studies and (force or not reaching_is_current(out, quick=quick)):
+            warm_up = pool.submit(_compile_reaching_probe, quick)
         for name in second:  # those needing the reach wait for it
             if name not in NEEDS_REACHING or "reaching" not in studies:
                 submit(name, None)
@@ -142,6 +169,8 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
         for name in second:
             res, seconds = futures[name].result()
             done(name, res, seconds, " (second process)")
+        if warm_up is not None:
+            warm_up.result()  # its errors too
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)

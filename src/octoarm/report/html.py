@@ -133,7 +133,10 @@ def _interval_note(outputs: Mapping[str, StudyOutput]) -> str:
     text = ("The paper does not state its probe interval. octoarm uses dt_probe = 2 ms "
             "(ProbeSettings.duration_s): short against the 1 s motion, long against the 16 "
             "fixed Rodas4 steps that resolve it.")
-    if pi is not None:
+    if pi is None:
+        text += (" The probe-interval study, which measures how the estimate depends on it, was not "
+                 "run here (it runs in the full reproduction, or with --studies all).")
+    else:
         for c in pi.comparisons:
             if "interval" in c.quantity.lower():
                 text += f" {c.quantity}: {c.octoarm}. {c.explanation}"
