@@ -31,6 +31,8 @@ from octoarm.sim.schedules import (
     ActivationError,
     ConstantActivation,
     DifferentialBend,
+    SigmoidProfile,
+    TabulatedActivation,
     TravellingWave,
 )
 from octoarm.sim.simulate import simulate
@@ -825,3 +827,32 @@ def test_constant_activation_out_of_range_names_the_muscle(arm4):
 def test_differential_bend_negative_transverse(arm4):
     with pytest.raises(ActivationError, match=r"transverse.*-0\.1"):
         DifferentialBend.build(arm4, dorsal=0.6, ventral=0.4, transverse=-0.1)
+
+
+def test_kernel_form_is_the_same_function_of_time(arm4):
+    """simulate integrates wave and constant schedules as one SigmoidProfile type: same a(t), a'(t).
+
+    The constants exactly (amplitude 0); the waves to rounding (1e-14: the
+    wave's float parameters are compile-time constants that XLA folds, the
+    profile's are arrays).
+    """
+    times = jnp.linspace(-0.1, 1.6, 341)
+    cases = [
+        (TravellingWave.build(arm4), False),  # to rounding: XLA folds the wave's constants
+        (TravellingWave.build(arm4, a_max=0.7, tau_s=0.05, t0_s=0.2, travel_time_s=0.5,
+                              gain_dorsal=0.3), False),
+        (ConstantActivation.build(arm4, np.linspace(0.0, 1.0, 13)), True),
+        (DifferentialBend.build(arm4, dorsal=0.6, ventral=0.4), True),
+    ]
+    for schedule, exact in cases:
+        form = schedule.kernel_form()
+        assert isinstance(form, SigmoidProfile)
+        for fn in (lambda s: jax.vmap(s)(times),
+                   lambda s: jax.vmap(lambda t: jax.jvp(s, (t,), (jnp.ones_like(t),))[1])(times)):
+            want, got = np.asarray(fn(schedule)), np.asarray(fn(form))
+            if exact:
+                np.testing.assert_array_equal(got, want)
+            else:
+                np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+    tab = TabulatedActivation.build(arm4, [0.0, 1.0], np.full((2, 13), 0.5))
+    assert tab.kernel_form() is tab

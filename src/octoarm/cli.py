@@ -227,8 +227,9 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="recompute every study even if current")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
     parser.add_argument("--workers", type=int, choices=(1, 2), default=2,
-                        help="2 (default): bending and probe-interval run in a second process "
-                             "beside the other studies; 1: every study here, one after the other")
+                        help="2 (default): bending, theory and probe-interval run in a second "
+                             "process beside the other studies; 1: every study here, one after "
+                             "the other")
 
 
 def _study_list(text: str) -> tuple[str, ...]:

@@ -247,7 +247,7 @@ def _approach(params, state0, acts, settings, control):
     h0 = jnp.asarray(control.h_initial, dtype=jnp.float64)
 
     def one(act):
-        sched = DifferentialBend(act)
+        sched = DifferentialBend(act).kernel_form()  # as simulate integrates it
         out, _, stats = advance(params, sched, None, 0.0, y0, jnp.asarray(ts[1:]), h0, control)
         return out, stats.status
 

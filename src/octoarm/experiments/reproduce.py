@@ -8,16 +8,17 @@ measurement of the paper's unstated probe interval, not one of its
 experiments) runs in the full reproduction, or with ``studies``: compiling
 its own kernels took 29 s of a one-process cold quick run's 107 s. With
 ``workers=2`` (the default) the studies of :data:`SECOND_PROCESS` (bending,
-probe-interval) run in a second Python process beside the others: one
+theory, probe-interval) run in a second Python process beside the others: one
 process alone keeps the 2 cores only about 1.3-1.5 busy on average (tracing, single-threaded compilation and
 figure drawing leave one idle), so the pair finishes sooner. When the
 reaching study is to be computed, the second process first compiles its
 probe kernel (:func:`octoarm.experiments.reaching.compile_reaching_probe`)
 while the first simulates the reach; with JAX's persistent compilation cache
 on (the command line's default) the first then loads the kernel instead of
-compiling it again, and bending, in the second, reuses it. Bending needs
-nothing from the others; probe-interval starts once the reaching study has
-written its file. The second process shows no progress bars of its own (they
+compiling it again, and bending, in the second, reuses it (and loads the
+reach's integrator, which the wave and the constant bending activations share).
+Bending needs nothing from the others; theory and probe-interval start once the
+reaching study has written its file. The second process shows no progress bars of its own (they
 would interleave); its studies print one line each when they finish. The
 results are the same as in one process (each study's computation does not
 depend on where it runs; tests/test_reproduce.py compares a study run both
@@ -47,7 +48,7 @@ STUDY_NAMES = ("reaching", "bending", "theory", "robustness", "probe_interval")
 #: of the paper's experiments) compiles kernels no other study uses (module docstring).
 QUICK_STUDIES = ("reaching", "bending", "theory", "robustness")
 #: Studies that run in the second process when ``workers=2``; the others run in this one.
-SECOND_PROCESS = ("bending", "probe_interval")
+SECOND_PROCESS = ("bending", "theory", "probe_interval")
 #: Studies that take the reaching study's dataset (and so start after it).
 NEEDS_REACHING = ("theory", "robustness", "probe_interval")
 

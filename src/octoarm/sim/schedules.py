@@ -11,7 +11,9 @@ every output time).
 * :class:`DifferentialBend` -- constant dorsal/ventral/transverse activations (9.2);
 * :class:`ConstantActivation` -- any constant vector;
 * :class:`TabulatedActivation` -- piecewise-linear in time between tabulated rows;
-* :class:`CallableActivation` -- a user function of t written with ``jax.numpy``.
+* :class:`CallableActivation` -- a user function of t written with ``jax.numpy``;
+* :class:`SigmoidProfile` -- per-muscle sigmoid ramps, the form the wave and the
+  constant schedules are integrated in (:meth:`ActivationSchedule.kernel_form`).
 """
 
 from __future__ import annotations
@@ -57,6 +59,35 @@ class ActivationSchedule(eqx.Module):
     def __call__(self, t: Float[Array, ""]) -> Float[Array, " M"]:
         """Activations (3N+1,) in [0, 1] at time ``t`` (s)."""
 
+    def kernel_form(self) -> ActivationSchedule:
+        """The same function of time in the form the integrator is compiled for.
+
+        JAX compiles ``simulate``'s integrator once per schedule *type*;
+        schedules that are per-muscle sigmoid profiles (the travelling wave,
+        constant and bending activations) return their :class:`SigmoidProfile`,
+        with the same values, so that they share one compilation. Others
+        return themselves.
+        """
+        return self
+
+
+class SigmoidProfile(ActivationSchedule):
+    """a_j(t) = base_j + amplitude_j sigmoid((t - delay_j) / tau_j), every parameter per muscle.
+
+    The common form (:meth:`ActivationSchedule.kernel_form`) of
+    :class:`TravellingWave` (base 0) and :class:`ConstantActivation`
+    (amplitude 0, so exactly the constant values). Its values are not
+    checked here: the schedules it is built from check theirs.
+    """
+
+    base: Float[Array, " M"]
+    amplitude: Float[Array, " M"]
+    delay_s: Float[Array, " M"]  # s
+    tau_s: Float[Array, " M"]  # s, > 0
+
+    def __call__(self, t):
+        return self.base + self.amplitude * jax.nn.sigmoid((t - self.delay_s) / self.tau_s)
+
 
 def _unit_interval(name: str, value: float) -> float:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0):
@@ -93,6 +124,13 @@ class TravellingWave(ActivationSchedule):
         return self.group_gain * self.a_max * jax.nn.sigmoid(
             (t - self.t0_s - self.muscle_arc_positions / v_w) / self.tau_s
         )
+
+    def kernel_form(self) -> SigmoidProfile:
+        """The wave as a :class:`SigmoidProfile`: base 0, amplitude gain a_max, delay t_0 + s_j / v_w."""
+        v_w = self.length_m / self.travel_time_s
+        arc = jnp.asarray(self.muscle_arc_positions)
+        return SigmoidProfile(jnp.zeros_like(arc), jnp.asarray(self.group_gain) * self.a_max,
+                              self.t0_s + arc / v_w, jnp.full_like(arc, self.tau_s))
 
     @classmethod
     def build(
@@ -143,6 +181,12 @@ class ConstantActivation(ActivationSchedule):
 
     def __call__(self, t):
         return self.values + 0.0 * t
+
+    def kernel_form(self) -> SigmoidProfile:
+        """The constant as a :class:`SigmoidProfile` of amplitude 0 (exactly the values)."""
+        values = jnp.asarray(self.values)
+        zero = jnp.zeros_like(values)
+        return SigmoidProfile(values, zero, zero, jnp.ones_like(values))
 
     @classmethod
     def build(cls, params: ArmParams, values) -> ConstantActivation:

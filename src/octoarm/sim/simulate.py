@@ -5,7 +5,10 @@ integrated by the stiff Rodas4 method of :mod:`octoarm.sim.integrators`
 with adaptive steps, landing exactly on every requested output time. The
 run proceeds in chunks of output times, each one call of a single compiled
 function (compiled once per arm size and schedule type, reused across chunks
-and runs); a progress bar appears on runs longer than a few seconds.
+and runs; the travelling wave and the constant schedules are integrated in
+one common form, :meth:`~octoarm.sim.schedules.ActivationSchedule.kernel_form`,
+and share one compilation); a progress bar appears on runs longer than a few
+seconds.
 
 A run that fails (step size collapsing, too many steps, a non-finite state)
 raises :class:`SimulationUnstable` naming the time and the segment; nothing
@@ -202,6 +205,7 @@ def simulate(
     acts = np.asarray(jax.jit(jax.vmap(schedule))(jnp.asarray(times)))
     check_activations(acts, params.n_segments, "schedule output")
     control = control if control is not None else default_control(params)
+    kernel_schedule = schedule.kernel_form()  # the wave and constant schedules share one compilation
 
     start = _time.perf_counter()
     targets = times[1:]
@@ -223,7 +227,8 @@ def simulate(
         for c in range(n_chunks):
             block = targets[c * chunk : (c + 1) * chunk]
             padded = np.concatenate([block, np.full(chunk - block.size, block[-1])])
-            out, h, stats = advance(params, schedule, external, t, y, jnp.asarray(padded), h, control)
+            out, h, stats = advance(params, kernel_schedule, external, t, y, jnp.asarray(padded), h,
+                                    control)
             status = int(stats.status)
             if status != STATUS_OK:
                 raise _failure(status, float(stats.fail_time), int(stats.worst_component), params)
