@@ -8,24 +8,26 @@ measurement of the paper's unstated probe interval, not one of its
 experiments) runs in the full reproduction, or with ``studies``: compiling
 its own kernels took 29 s of a one-process cold quick run's 107 s. With
 ``workers=2`` (the default) the studies of :data:`SECOND_PROCESS` (bending,
-theory, probe-interval) run in a second Python process beside the others: one
-process alone keeps the 2 cores only about 1.3-1.5 busy on average (tracing, single-threaded compilation and
-figure drawing leave one idle), so the pair finishes sooner. When the
-reaching study is to be computed, the second process first compiles its
-probe kernel (:func:`octoarm.experiments.reaching.compile_reaching_probe`)
-while the first simulates the reach; with JAX's persistent compilation cache
-on (the command line's default) the first then loads the kernel instead of
-compiling it again, and bending, in the second, reuses it (and loads the
-reach's integrator, which the wave and the constant bending activations share).
-Bending needs nothing from the others; theory and probe-interval start once the
-reaching study has written its file. The second process shows no progress bars of its own (they
-would interleave); its studies print one line each when they finish. The
-results are the same as in one process (each study's computation does not
-depend on where it runs; tests/test_reproduce.py compares a study run both
-ways). A study whose netCDF file is current
-(same configuration, settings and ``quick``) is read back, not recomputed;
-so a run interrupted part way keeps the studies it finished, and the next
-run resumes with the first one missing. ``force`` recomputes all of them.
+theory, probe-interval) run in a second Python process beside the others:
+one process alone keeps the 2 cores only about 1.3-1.5 busy on average
+(tracing, single-threaded compilation and figure drawing leave one idle), so
+the pair finishes sooner. When the reaching study is to be computed, the
+second process first compiles its probe kernel
+(:func:`octoarm.experiments.reaching.compile_reaching_probe`) while the
+first simulates the reach; with JAX's persistent compilation cache on (the
+command line's default) the first then loads the kernel instead of compiling
+it again, and bending, in the second, reuses it (and loads the reach's
+integrator, which the wave and the constant bending activations share).
+Bending needs nothing from the others; theory and probe-interval start once
+the reaching study has written its file. The second process shows no
+progress bars of its own (they would interleave); its studies print one line
+each when they finish. The results are the same as in one process (each
+study's computation does not depend on where it runs;
+tests/test_reproduce.py compares a study run both ways). A study whose
+netCDF file is current (same configuration, settings and ``quick``) is read
+back, not recomputed; so a run interrupted part way keeps the studies it
+finished, and the next run resumes with the first one missing. ``force``
+recomputes all of them.
 Progress is printed per study; the long studies show their own bars.
 
 Then :func:`octoarm.report.html.write_report` writes ``report.html``, and
@@ -151,7 +153,9 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
     try:
         reaching_ds = None
         warm_up = None
-        if pool is not None and "reaching" in studies and (force or not reaching_is_current(out, quick=quick)):
+        reaching_to_compute = "reaching" in studies and (
+            force or not reaching_is_current(out, quick=quick))
+        if pool is not None and reaching_to_compute:
             warm_up = pool.submit(_compile_reaching_probe, quick)
         for name in second:  # those needing the reach wait for it
             if name not in NEEDS_REACHING or "reaching" not in studies:
