@@ -92,13 +92,6 @@ def second_process_pool():
                                initargs=(jax.config.jax_compilation_cache_dir,))
 
 
-def _compile_reaching_probe(quick: bool) -> None:
-    """Second process, first job: the reaching study's probe kernel, for the first to load."""
-    from octoarm.experiments.reaching import compile_reaching_probe
-
-    compile_reaching_probe(quick=quick)
-
-
 def _run_timed(name: str, out: Path, quick: bool, force: bool, progress: bool, reaching):
     """Run study ``name`` (in either process); return (output, wall time s)."""
     start = time.perf_counter()
@@ -117,7 +110,7 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
     rest (module docstring). Wall times (s) per study are in
     ``reproduce_summary.json``.
     """
-    from octoarm.experiments.reaching import reaching_is_current
+    from octoarm.experiments.reaching import compile_reaching_probe, reaching_is_current
     from octoarm.io.netcdf import read_dataset
     from octoarm.report.html import write_report
 
@@ -156,7 +149,7 @@ def reproduce(out_dir, *, quick: bool = False, force: bool = False, progress: bo
         reaching_to_compute = "reaching" in studies and (
             force or not reaching_is_current(out, quick=quick))
         if pool is not None and reaching_to_compute:
-            warm_up = pool.submit(_compile_reaching_probe, quick)
+            warm_up = pool.submit(compile_reaching_probe, quick=quick)  # for the first to load
         for name in second:  # those needing the reach wait for it
             if name not in NEEDS_REACHING or "reaching" not in studies:
                 submit(name, None)

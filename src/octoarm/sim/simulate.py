@@ -26,6 +26,7 @@ import numpy as np
 from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
+from octoarm.batching import apply_in_chunks
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
 from octoarm.model.jacobian import acceleration_jacobian
@@ -142,19 +143,6 @@ def diagnostics(params: ArmParams, external, activations, positions, velocities)
     return jax.vmap(one)(activations, positions, velocities)
 
 
-def _chunked_diagnostics(params: ArmParams, external, activations, positions, velocities):
-    """:func:`diagnostics` of T saved states (NumPy arrays), :data:`DIAGNOSTICS_CHUNK` per call."""
-    n_t = activations.shape[0]
-    parts = []
-    for start in range(0, n_t, DIAGNOSTICS_CHUNK):
-        idx = np.arange(start, start + DIAGNOSTICS_CHUNK).clip(max=n_t - 1)
-        out = diagnostics(params, external, jnp.asarray(activations[idx]),
-                          jnp.asarray(positions[idx]), jnp.asarray(velocities[idx]))
-        m = min(DIAGNOSTICS_CHUNK, n_t - start)
-        parts.append(jax.tree_util.tree_map(lambda a, m=m: np.asarray(a)[:m], out))
-    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
-
-
 def _failure(status: int, t_fail: float, worst: int, params: ArmParams) -> SimulationUnstable:
     per_half = params.rest_positions.size
     boundary = (worst % per_half) // 4
@@ -241,12 +229,11 @@ def simulate(
             n_rej += int(stats.n_rejected)
     finally:
         bar.close()
-    y_all = np.concatenate(ys, axis=0)
-    half = y_all.shape[1] // 2
-    shape = (y_all.shape[0],) + params.rest_positions.shape
-    positions, velocities = y_all[:, :half].reshape(shape), y_all[:, half:].reshape(shape)
-    states = ArmState(jnp.asarray(positions), jnp.asarray(velocities))
-    fb, area, en = _chunked_diagnostics(params, external, acts, positions, velocities)
+    saved = ArmState.from_flat(np.concatenate(ys, axis=0), params.rest_positions.shape)  # NumPy
+    states = ArmState(jnp.asarray(saved.positions), jnp.asarray(saved.velocities))
+    fb, area, en = apply_in_chunks(
+        lambda a, q, v: diagnostics(params, external, a, q, v),
+        (acts, saved.positions, saved.velocities), (1, 3, 3), DIAGNOSTICS_CHUNK)
     return Trajectory(
         times=jnp.asarray(times),
         positions=states.positions,

@@ -39,40 +39,14 @@ through it.)
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
+
+from octoarm.batching import apply_in_chunks
 
 #: Matrices per compiled call of :func:`ellipse_metrics` and ``fit_stiffness`` on concrete
 #: arrays (the last call padded): one compilation serves every number of times and sites.
 ELEMENT_CHUNK = 512
 
-
-def apply_in_chunks(fn, arrays, core_ndims, chunk: int = ELEMENT_CHUNK):
-    """``fn(*arrays)`` for a jitted ``fn`` that is independent along the leading (batch) axes.
-
-    Each of ``arrays`` has ``core_ndims[i]`` trailing axes that ``fn`` acts
-    on; the leading axes broadcast together and are flattened and cut into
-    calls of ``chunk`` elements (the last padded with its final element), so
-    ``fn`` compiles once for any batch shape. Under a JAX trace (``jit``,
-    ``vmap``) ``fn`` is called directly. Returns ``fn``'s pytree with the
-    broadcast leading axes restored.
-    """
-    if any(isinstance(a, jax.core.Tracer) for a in arrays):
-        return fn(*arrays)
-    arrays = [np.asarray(a) for a in arrays]
-    lead = np.broadcast_shapes(*(a.shape[: a.ndim - k] for a, k in zip(arrays, core_ndims)))
-    flat = [np.broadcast_to(a, lead + a.shape[a.ndim - k :]).reshape((-1,) + a.shape[a.ndim - k :])
-            for a, k in zip(arrays, core_ndims)]
-    n = flat[0].shape[0]
-    parts = []
-    for start in range(0, max(n, 1), chunk):
-        idx = np.arange(start, start + chunk).clip(min=0, max=max(n - 1, 0))
-        out = fn(*(jnp.asarray(f[idx]) if n else jnp.zeros((chunk,) + f.shape[1:], f.dtype)
-                   for f in flat))
-        m = min(chunk, n - start)
-        parts.append(jax.tree_util.tree_map(lambda a, m=m: np.asarray(a)[:m], out))
-    return jax.tree_util.tree_map(
-        lambda *a: jnp.asarray(np.concatenate(a).reshape(lead + a[0].shape[1:])), *parts)
 
 
 class SymmetricEig2(eqx.Module):
@@ -175,9 +149,9 @@ def ellipse_metrics(K: Float[Array, "... 2 2"], tangent: Float[Array, "... 2"]) 
     normalised); STIFFNESS.md 3 takes the direction from the proximal to the
     distal neighbour point. Leading dims of ``K`` and ``tangent`` broadcast.
     Concrete arrays go through one compiled function in chunks
-    (:func:`apply_in_chunks`); under ``jit``/``vmap`` it is traced inline.
+    (:func:`octoarm.batching.apply_in_chunks`); under ``jit``/``vmap`` it is traced inline.
     """
-    return apply_in_chunks(_ellipse_metrics, (K, tangent), (2, 1))
+    return apply_in_chunks(_ellipse_metrics, (K, tangent), (2, 1), ELEMENT_CHUNK)
 
 
 @jax.jit

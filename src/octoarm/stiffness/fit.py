@@ -61,7 +61,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from octoarm.stiffness.ellipse import antisymmetric_norm, apply_in_chunks, symmetric_eig_2x2
+from octoarm.batching import apply_in_chunks
+from octoarm.stiffness.ellipse import ELEMENT_CHUNK, antisymmetric_norm, symmetric_eig_2x2
 
 MIN_DIRECTIONS = 3  # n - 2 > 0 degrees of freedom are needed for the residual variance
 
@@ -123,7 +124,7 @@ def fit_stiffness(
     n_dir = dx.shape[-2]
     if n_dir < MIN_DIRECTIONS:
         raise ValueError(f"n_dir must be >= {MIN_DIRECTIONS}, got n_dir={n_dir}")
-    return apply_in_chunks(_fit_stiffness, (dx, dF_static), (2, 2))
+    return apply_in_chunks(_fit_stiffness, (dx, dF_static), (2, 2), ELEMENT_CHUNK)
 
 
 @jax.jit

@@ -1,0 +1,42 @@
+"""Calling a compiled function on batches of any size with one compilation: fixed-size chunks.
+
+JAX compiles a function once per argument shape. Functions that act
+independently on each element of a batch (2x2 stiffness fits, ellipse
+metrics, per-state diagnostics) are called here in chunks of a fixed size,
+the last one padded, so that one compilation serves every batch size (and,
+through the persistent compile cache, every process).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def apply_in_chunks(fn, arrays, core_ndims, chunk: int):
+    """``fn(*arrays)`` for a jitted ``fn`` that is independent along the leading (batch) axes.
+
+    Each of ``arrays`` has ``core_ndims[i]`` trailing axes that ``fn`` acts
+    on; the leading axes broadcast together and are flattened and cut into
+    calls of ``chunk`` elements (the last padded with its final element), so
+    ``fn`` compiles once for any batch shape. Under a JAX trace (``jit``,
+    ``vmap``) ``fn`` is called directly. Returns ``fn``'s pytree with the
+    broadcast leading axes restored.
+    """
+    if any(isinstance(a, jax.core.Tracer) for a in arrays):
+        return fn(*arrays)
+    arrays = [np.asarray(a) for a in arrays]
+    lead = np.broadcast_shapes(*(a.shape[: a.ndim - k] for a, k in zip(arrays, core_ndims)))
+    flat = [np.broadcast_to(a, lead + a.shape[a.ndim - k :]).reshape((-1,) + a.shape[a.ndim - k :])
+            for a, k in zip(arrays, core_ndims)]
+    n = flat[0].shape[0]
+    parts = []
+    for start in range(0, max(n, 1), chunk):
+        idx = np.arange(start, start + chunk).clip(min=0, max=max(n - 1, 0))
+        out = fn(*(jnp.asarray(f[idx]) if n else jnp.zeros((chunk,) + f.shape[1:], f.dtype)
+                   for f in flat))
+        m = min(chunk, n - start)
+        parts.append(jax.tree_util.tree_map(lambda a, m=m: np.asarray(a)[:m], out))
+    return jax.tree_util.tree_map(
+        lambda *a: jnp.asarray(np.concatenate(a).reshape(lead + a[0].shape[1:])), *parts)
