@@ -25,10 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import octoarm  # noqa: F401  (enables 64-bit floats)
+import octoarm
 from octoarm.sim.integrators import integrate_fixed
 from octoarm.stiffness.interface import ProbeableModel
 from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
+
+octoarm.enable_x64()  # a program using octoarm turns on 64-bit floats itself
 
 
 class SpringState(eqx.Module):
@@ -120,7 +122,7 @@ if __name__ == "__main__":
     model = single_mass()
     state = SpringState(jnp.zeros((1, 1, 2)), jnp.zeros((1, 1, 2)))  # one time, one mass
     field = measure_stiffness(
-        model, state, jnp.ones((1,)), [0], ProbeSettings(force_n=1e-3, duration_s=0.05),
+        model, state, jnp.ones((1,)), [0], ProbeSettings(force_n=1e-3, interval_s=0.05),
         progress=False,
     )
     print("probed K (N/m):\n", np.asarray(field.K[0, 0]))

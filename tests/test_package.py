@@ -1,4 +1,5 @@
-"""What importing octoarm sets in JAX: 64-bit floats and one CPU device per usable core."""
+"""The package as a library: importing it changes nothing, its entry points explain float64, its
+public API is complete, and the command line answers --help without loading JAX."""
 
 import os
 import subprocess
@@ -6,30 +7,133 @@ import sys
 
 import pytest
 
-PROBE = ("import octoarm, jax; print(jax.config.jax_enable_x64, len(jax.devices('cpu')))")
+import octoarm
+
+#: Prints the JAX configuration a process sees: x64, CPU devices, whether jax was imported.
+PROBE = ("import sys, octoarm; loaded = 'jax' in sys.modules; import jax; "
+         "print(loaded, jax.config.jax_enable_x64, jax.config.jax_num_cpu_devices, "
+         "len(jax.devices('cpu')))")
 
 
 def _run(code, **env):
-    environ = {k: v for k, v in os.environ.items() if k not in ("JAX_NUM_CPU_DEVICES", "XLA_FLAGS")}
+    environ = {k: v for k, v in os.environ.items()
+               if k not in ("JAX_NUM_CPU_DEVICES", "XLA_FLAGS", "JAX_ENABLE_X64")}
     environ.update(env)
-    out = subprocess.run([sys.executable, "-c", code], env=environ, check=True,
-                         capture_output=True, text=True).stdout.split()
-    return out[0] == "True", int(out[1])
+    return subprocess.run([sys.executable, "-c", code], env=environ, check=True,
+                          capture_output=True, text=True).stdout.split()
 
 
-def test_import_enables_x64_and_one_cpu_device_per_core():
-    x64, devices = _run(PROBE)
-    assert x64
+def test_import_changes_no_jax_setting():
+    # a fresh process: octoarm imports no JAX and JAX keeps its own defaults
+    before = _run("import jax; print(jax.config.jax_enable_x64, jax.config.jax_num_cpu_devices, "
+                  "len(jax.devices('cpu')))")
+    loaded, *after = _run(PROBE)
+    assert loaded == "False"
+    assert after == before == ["False", "-1", "1"]
+
+
+def test_public_api_loads_lazily_and_completely():
+    missing = [name for name in octoarm.__all__ if not hasattr(octoarm, name)]
+    assert not missing
+    assert octoarm.simulate.__module__ == "octoarm.sim.simulate"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        octoarm.nope  # noqa: B018
+
+
+def test_library_call_without_float64_raises_the_explaining_error():
+    code = ("import octoarm\n"
+            "try:\n    octoarm.tapered_arm(3)\n"
+            "except octoarm.Float64Required as e:\n    print('RAISED', e)\n")
+    out = " ".join(_run(code))
+    assert out.startswith("RAISED") and "octoarm.enable_x64()" in out and "JAX_ENABLE_X64=1" in out
+
+
+def test_enable_x64_and_opt_in_cores():
+    out = _run("import octoarm, jax; octoarm.enable_x64(); print(octoarm.use_all_cpu_cores()); "
+               "print(jax.config.jax_enable_x64, len(jax.devices('cpu')), "
+               "octoarm.tapered_arm(3).rest_positions.dtype)")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert devices == cores
+    assert out == [str(cores > 1), "True", str(cores), "float64"]
 
 
 @pytest.mark.parametrize("env", [{"JAX_NUM_CPU_DEVICES": "1"},
                                  {"XLA_FLAGS": "--xla_force_host_platform_device_count=1"}])
 def test_user_choice_of_cpu_devices_is_kept(env):
-    assert _run(PROBE, **env) == (True, 1)
+    out = _run("import octoarm, jax; print(octoarm.use_all_cpu_cores(), len(jax.devices('cpu')))",
+               **env)
+    assert out == ["False", "1"]
 
 
-def test_jax_already_initialised_keeps_its_devices():
-    # a computation before the import fixes the backend: octoarm must not fail, and adds no device
-    assert _run("import jax, jax.numpy as jnp; jnp.ones(1).block_until_ready(); " + PROBE) == (True, 1)
+def test_help_imports_no_jax():
+    code = ("import sys, contextlib, io\nfrom octoarm.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n        main(['--help'])\n    except SystemExit:\n        pass\n"
+            "print('jax' in sys.modules, 'xarray' in sys.modules, 'pydantic' in sys.modules)")
+    assert _run(code) == ["False", "False", "False"]
+
+
+def test_package_ships_its_configurations_and_typing_marker():
+    from importlib import resources
+
+    root = resources.files("octoarm")
+    assert (root / "py.typed").is_file()
+    for name in ("reaching", "bending"):
+        assert (root / "configs" / f"{name}.toml").is_file()
+
+
+def _module_imports():
+    """Module -> the octoarm modules it imports anywhere (functions too; not under TYPE_CHECKING)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(octoarm.__file__).resolve().parent
+    graph = {}
+    for path in root.rglob("*.py"):
+        parts = path.relative_to(root.parent).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        tree = ast.parse(path.read_text())
+        skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                and "TYPE_CHECKING" in ast.unparse(node.test) for n in ast.walk(node)}
+        deps = set()
+        for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("octoarm"):
+                deps.add(node.module)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names if a.name.startswith("octoarm"))
+        deps.discard(name)
+        graph[name] = deps
+    return graph
+
+
+def test_no_import_cycles():
+    graph = _module_imports()
+    state, cycles = {}, []
+
+    def visit(node, stack):
+        state[node] = "open"
+        for dep in sorted(graph.get(node, ())):
+            if dep not in graph:
+                continue
+            if state.get(dep) == "open":
+                cycles.append(stack[stack.index(dep):] + [dep])
+            elif dep not in state:
+                visit(dep, stack + [dep])
+        state[node] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not cycles, cycles
+
+
+def test_importing_every_module_builds_no_array_and_starts_no_backend():
+    # with 64-bit floats off: an array built at import would be float32 (a warning, made an
+    # error here) and would start JAX's backends, fixing its devices for the whole process
+    code = ("import warnings, pkgutil, importlib\nwarnings.simplefilter('error')\n"
+            "import octoarm\n"
+            "for m in pkgutil.walk_packages(octoarm.__path__, 'octoarm.'):\n"
+            "    importlib.import_module(m.name)\n"
+            "from jax._src import xla_bridge\nprint(len(xla_bridge._backends))\n")
+    assert _run(code) == ["0"]

@@ -3,42 +3,159 @@
 The arm model is that of Yekutieli et al. (2005), specified in MODEL.md; the
 stiffness method is that of Held, Yekutieli & Flash (ICRA 2012).
 
-Importing octoarm sets two JAX options:
+Importing octoarm changes nothing in the process: it imports no JAX and sets
+no JAX option. octoarm computes in 64-bit floats, so turn them on first
+(its entry points raise :class:`Float64Required` otherwise)::
 
-* 64-bit floats (``jax_enable_x64``): the constant-area constraint is held to
-  1e-9 relative and the stiffness probes difference displacements of order
-  1e-7 m, both beyond float32.
-* one CPU device per usable core (``jax_num_cpu_devices``), so that the exact
-  small-force limit (:func:`octoarm.stiffness.linear.linear_response_stiffness`)
-  can split its times over the cores; everything else runs on the first
-  device as before. This is skipped when JAX has already run a computation
-  (the option can then no longer change) or when the option was set already,
-  e.g. ``JAX_NUM_CPU_DEVICES=1`` in the environment to keep one device.
+    import octoarm
+    octoarm.enable_x64()
+    cfg = octoarm.load_config("configs/reaching.toml")
+    params, state0, schedule, times = octoarm.build_run(cfg)
+    trajectory = octoarm.simulate(params, state0, schedule, times)
+
+The names below are the public API; each is loaded from its module on first
+use (so ``import octoarm`` and ``octoarm --help`` stay fast). Using one CPU
+device per core is an explicit opt-in: :func:`use_all_cpu_cores`.
 """
 
-import os
+from __future__ import annotations
 
-import jax
+import importlib
+from typing import TYPE_CHECKING, Any
 
-jax.config.update("jax_enable_x64", True)
+__version__ = "0.2.0"
+
+#: Public name -> the module that defines it.
+_API: dict[str, str] = {
+    # process setup
+    "Float64Required": "octoarm.runtime",
+    "enable_x64": "octoarm.runtime",
+    "require_x64": "octoarm.runtime",
+    "use_all_cpu_cores": "octoarm.runtime",
+    "enable_compile_cache": "octoarm.runtime",
+    # configuration
+    "Config": "octoarm.io.config",
+    "ConfigError": "octoarm.io.config",
+    "load_config": "octoarm.io.config",
+    "parse_config": "octoarm.io.config",
+    "build_run": "octoarm.io.config",
+    "build_params": "octoarm.io.config",
+    "build_control": "octoarm.io.config",
+    "build_probe": "octoarm.io.config",
+    # the model
+    "ArmParams": "octoarm.model.params",
+    "StaticPressureLoad": "octoarm.model.params",
+    "build_arm": "octoarm.model.params",
+    "tapered_arm": "octoarm.model.params",
+    "square_arm": "octoarm.model.params",
+    "ArmState": "octoarm.model.posture",
+    "force_breakdown": "octoarm.model.forces",
+    "solve_equilibrium": "octoarm.model.equilibrium",
+    # simulation
+    "simulate": "octoarm.sim.simulate",
+    "Trajectory": "octoarm.sim.simulate",
+    "SimulationUnstable": "octoarm.sim.simulate",
+    "StepControl": "octoarm.sim.integrators",
+    "TravellingWave": "octoarm.sim.schedules",
+    "ConstantActivation": "octoarm.sim.schedules",
+    "TabulatedActivation": "octoarm.sim.schedules",
+    "CallableActivation": "octoarm.sim.schedules",
+    # stiffness
+    "ProbeableModel": "octoarm.stiffness.interface",
+    "OctopusArmModel": "octoarm.stiffness.interface",
+    "ForceSplit": "octoarm.stiffness.interface",
+    "ProbeSettings": "octoarm.stiffness.probe",
+    "ProbeResult": "octoarm.stiffness.probe",
+    "ProbeUnstable": "octoarm.stiffness.probe",
+    "StiffnessField": "octoarm.stiffness.probe",
+    "probe": "octoarm.stiffness.probe",
+    "measure_stiffness": "octoarm.stiffness.probe",
+    "stiffness_field": "octoarm.stiffness.probe",
+    "fit_stiffness": "octoarm.stiffness.fit",
+    "ellipse_metrics": "octoarm.stiffness.ellipse",
+    "linear_response_stiffness": "octoarm.stiffness.linear",
+    "instantaneous_limit": "octoarm.stiffness.limits",
+    "relaxed_limit": "octoarm.stiffness.limits",
+    "ProbeSweep": "octoarm.stiffness.sweep",
+    "probe_sweep": "octoarm.stiffness.sweep",
+    # results
+    "write_dataset": "octoarm.io.netcdf",
+    "read_dataset": "octoarm.io.netcdf",
+    "read_config": "octoarm.io.netcdf",
+    # studies
+    "STUDIES": "octoarm.experiments.registry",
+    "get_study": "octoarm.experiments.registry",
+    "run_study": "octoarm.experiments.common",
+    "StudyOutput": "octoarm.experiments.common",
+}
+
+__all__ = ["__version__", *_API]
 
 
-def _one_cpu_device_per_core() -> None:
-    if jax.config.jax_num_cpu_devices != -1 or "xla_force_host_platform_device_count" in os.environ.get(
-        "XLA_FLAGS", ""
-    ):
-        return  # the user chose
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    if cores > 1:
-        try:
-            jax.config.update("jax_num_cpu_devices", cores)
-        except RuntimeError:
-            pass  # JAX's backends are initialised already: keep their devices
+def __getattr__(name: str) -> Any:
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'octoarm' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
 
 
-_one_cpu_device_per_core()
+def __dir__() -> list[str]:
+    return sorted(__all__)
 
-__version__ = "0.1.0"
+
+if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
+    from octoarm.experiments.common import StudyOutput, run_study
+    from octoarm.experiments.registry import STUDIES, get_study
+    from octoarm.io.config import (
+        Config,
+        ConfigError,
+        build_control,
+        build_params,
+        build_probe,
+        build_run,
+        load_config,
+        parse_config,
+    )
+    from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+    from octoarm.model.equilibrium import solve_equilibrium
+    from octoarm.model.forces import force_breakdown
+    from octoarm.model.params import (
+        ArmParams,
+        StaticPressureLoad,
+        build_arm,
+        square_arm,
+        tapered_arm,
+    )
+    from octoarm.model.posture import ArmState
+    from octoarm.runtime import (
+        Float64Required,
+        enable_compile_cache,
+        enable_x64,
+        require_x64,
+        use_all_cpu_cores,
+    )
+    from octoarm.sim.integrators import StepControl
+    from octoarm.sim.schedules import (
+        CallableActivation,
+        ConstantActivation,
+        TabulatedActivation,
+        TravellingWave,
+    )
+    from octoarm.sim.simulate import SimulationUnstable, Trajectory, simulate
+    from octoarm.stiffness.ellipse import ellipse_metrics
+    from octoarm.stiffness.fit import fit_stiffness
+    from octoarm.stiffness.interface import ForceSplit, OctopusArmModel, ProbeableModel
+    from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
+    from octoarm.stiffness.linear import linear_response_stiffness
+    from octoarm.stiffness.probe import (
+        ProbeResult,
+        ProbeSettings,
+        ProbeUnstable,
+        StiffnessField,
+        measure_stiffness,
+        probe,
+        stiffness_field,
+    )
+    from octoarm.stiffness.sweep import ProbeSweep, probe_sweep

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.runtime import require_x64
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration
 from octoarm.model.jacobian import acceleration_jacobian
@@ -86,6 +87,7 @@ def solve_equilibrium(
     moves no node by more than ``max_step_m`` (m). Raises
     :class:`EquilibriumError` naming the residual when it does not converge.
     """
+    require_x64("solve_equilibrium")
     if not (step_tol_m > 0 and force_tol_n > 0 and max_step_m > 0 and max_iter >= 1):
         raise ValueError(
             f"tolerances must be positive (step_tol_m={step_tol_m}, force_tol_n={force_tol_n}, "

@@ -232,7 +232,8 @@ class HillMuscleLaw(MuscleLaw):
     v_max_per_lm: Array = eqx.field(converter=_as_f64, default=10.0)
     fv_smoothing: Array = eqx.field(converter=_as_f64, default=0.02)
     c_visc: Array = eqx.field(converter=_as_f64, default=0.0)
-    curves: ForceLengthCurves = PlaceholderCurves()
+    # a factory, not an instance: an instance would build JAX arrays when this module is imported
+    curves: ForceLengthCurves = eqx.field(default_factory=PlaceholderCurves)
     velocity_dependent: bool = eqx.field(static=True, default=True)
 
     def tension(self, length, velocity, activation, area, optimal_length, rest_length):

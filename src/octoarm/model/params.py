@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.runtime import require_x64
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.muscle import HillMuscleLaw, MuscleLaw
 
@@ -183,6 +184,7 @@ def build_arm(
     lengths in the rest shape (longitudinal sqrt(l_k^2 + ((w_(k+1) - w_k)/2)^2),
     transverse w_i); optimal lengths l_r / ``rest_over_optimal``.
     """
+    require_x64("build_arm")
     widths = np.asarray(widths, dtype=np.float64)
     lengths = np.asarray(segment_lengths, dtype=np.float64)
     volumes = np.asarray(volumes, dtype=np.float64)

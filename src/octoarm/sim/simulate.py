@@ -26,6 +26,7 @@ import numpy as np
 from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
+from octoarm.runtime import require_x64
 from octoarm.batching import apply_in_chunks
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
@@ -181,6 +182,7 @@ def simulate(
     MODEL.md 8 tolerances). Raises :class:`SimulationUnstable` on failure and
     ``ActivationError`` when the schedule leaves [0, 1] at an output time.
     """
+    require_x64("simulate")
     schedule = as_schedule(params, schedule)
     times = np.asarray(times_s, dtype=np.float64)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)):

@@ -1,4 +1,4 @@
-"""The two limits that bracket the probe interval: instantaneous and relaxed stiffness (issue 5).
+"""The two limits that bracket the probe interval: instantaneous and relaxed stiffness.
 
 The paper's estimate (:mod:`octoarm.stiffness.probe`, STIFFNESS.md 2) pushes
 a site with a constant force F for a finite interval dt and divides the
@@ -101,6 +101,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from octoarm.runtime import require_x64
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration, force_breakdown
 from octoarm.model.params import ArmParams
@@ -340,6 +341,7 @@ def instantaneous_limit(
     F_ext, nor on how the force is split between the two nodes. Returns
     :class:`InstantaneousLimit` (N/m; N s^2/m for the divergence).
     """
+    require_x64("instantaneous_limit")
     sites_j = jnp.asarray(check_sites(model, sites))
     mech = mechanics_of(model, mechanics)
     k, div, fin, s_a, k_disp = _stack_times(
@@ -443,6 +445,7 @@ def relaxed_limit(
     largest |eigenvalue| (zero or negative stiffness directions). Returns
     :class:`RelaxedLimit` (N/m, m/N).
     """
+    require_x64("relaxed_limit")
     if not (isinstance(rcond, float) and 0.0 < rcond < 1.0):
         raise ValueError(f"rcond must be a float in (0, 1), got {rcond!r}")
     sites_j = jnp.asarray(check_sites(model, sites))

@@ -70,12 +70,13 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
+from octoarm.runtime import require_x64
 from octoarm.model.jacobian import jacobian_from_linearization
 from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
 from octoarm.sim import integrators
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
-from octoarm.stiffness.probe import DEFAULT_DURATION_S, check_sites
+from octoarm.stiffness.probe import DEFAULT_INTERVAL_S, check_sites
 
 DEFAULT_TIME_CHUNK = 50  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
 # XLA CPU: hand only the matrix products to YNNPACK, not the elementwise work around them
@@ -241,7 +242,7 @@ def linear_response_stiffness(
     states,
     activations,
     sites,
-    duration_s: float = DEFAULT_DURATION_S,
+    interval_s: float = DEFAULT_INTERVAL_S,
     *,
     time_chunk: int = DEFAULT_TIME_CHUNK,
 ) -> LinearResponse:
@@ -249,7 +250,7 @@ def linear_response_stiffness(
 
     Same arguments as :func:`octoarm.stiffness.probe.probe` (states and
     activations with a leading time axis T; ``sites`` integer indices);
-    ``duration_s`` is dt_probe (s), a traced value (a new interval does not
+    ``interval_s`` is the probe interval dt_probe (s), a traced value (a new interval does not
     recompile). For an :class:`OctopusArmModel` with ``shared_jacobian``
     (the default) the tangent recursion of the module docstring runs
     ``time_chunk`` times per compiled call (the last chunk padded), split
@@ -259,13 +260,14 @@ def linear_response_stiffness(
     time per call. Returns :class:`LinearResponse`: J_x (m/N), J_F (N/N) and
     K = -J_F J_x^-1 (N/m) for every static-force variant of the model.
     """
+    require_x64("linear_response_stiffness")
     sites_np = check_sites(model, sites)
     try:
-        dur_value = float(duration_s)
+        dur_value = float(interval_s)
     except (TypeError, ValueError):
         dur_value = math.nan
     if not (math.isfinite(dur_value) and dur_value > 0):
-        raise ValueError(f"duration_s must be a finite number > 0, got {duration_s!r}")
+        raise ValueError(f"interval_s must be a finite number > 0, got {interval_s!r}")
     if not (isinstance(time_chunk, (int, np.integer)) and time_chunk >= 1):
         raise ValueError(f"time_chunk must be an integer >= 1, got {time_chunk!r}")
     n_t = jax.tree_util.tree_leaves(states)[0].shape[0]

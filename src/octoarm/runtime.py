@@ -1,0 +1,139 @@
+"""JAX process settings that octoarm needs, set only when asked (never at import).
+
+Importing :mod:`octoarm` changes nothing in JAX. What octoarm needs, and who
+sets it:
+
+* **64-bit floats** (``jax_enable_x64``): the constant-area constraint is held
+  to 1e-9 relative and the stiffness probes difference displacements of order
+  1e-7 m, both beyond float32. The library's entry points (building an arm,
+  :func:`~octoarm.sim.simulate.simulate`, the probes and limits) call
+  :func:`require_x64`, which raises :class:`Float64Required` saying how to
+  turn it on; :func:`enable_x64` does so. The command line turns it on itself.
+* **one CPU device per core** (``jax_num_cpu_devices``): only the exact
+  small-force limit (:func:`~octoarm.stiffness.linear.linear_response_stiffness`)
+  splits its times over devices. It is an opt-in, :func:`use_all_cpu_cores`,
+  because it changes what ``jax.devices("cpu")`` returns for every library
+  in the process; the command line opts in.
+* **the persistent compilation cache** (:func:`enable_compile_cache`): kept
+  compiled kernels, so a later process skips compilation; the command line
+  keeps them in :func:`default_compile_cache`.
+
+:func:`configure_process` does all three, as the command line and its worker
+processes do.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: Kernels that compile faster than this (s) are not kept in the compile cache: the
+#: per-shape NumPy-like helpers. reproduce's second process loads what the first wrote.
+COMPILE_CACHE_MIN_S = 0.3
+
+
+class Float64Required(RuntimeError):
+    """octoarm was called while JAX computes in 32-bit floats."""
+
+
+def x64_enabled() -> bool:
+    """Whether JAX computes in 64-bit floats (``jax_enable_x64``)."""
+    import jax
+
+    return bool(jax.config.jax_enable_x64)
+
+
+def require_x64(what: str = "octoarm") -> None:
+    """Raise :class:`Float64Required` unless 64-bit floats are on; ``what`` names the caller."""
+    if not x64_enabled():
+        raise Float64Required(
+            f"{what} needs 64-bit floats in JAX, which are off: call octoarm.enable_x64() "
+            "(or jax.config.update('jax_enable_x64', True)) before any JAX computation, or set "
+            "the environment variable JAX_ENABLE_X64=1"
+        )
+
+
+def enable_x64() -> None:
+    """Turn on 64-bit floats in JAX for this process (``jax_enable_x64``)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def use_all_cpu_cores() -> bool:
+    """Ask JAX for one CPU device per usable core (opt-in); return whether it was set.
+
+    Only possible before JAX's backends start (the first computation); after
+    that, and when the user chose already (``JAX_NUM_CPU_DEVICES`` or
+    ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``), the devices
+    are kept as they are (False). Starts nothing itself.
+    """
+    import jax
+
+    chosen = jax.config.jax_num_cpu_devices != -1 or (
+        "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""))
+    cores = usable_cores()
+    if chosen or cores < 2:
+        return False
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
+    except RuntimeError:
+        return False  # the backends are running already: keep their devices
+    return True
+
+
+def default_compile_cache() -> Path:
+    """Where the command line keeps compiled kernels: the user cache folder's ``octoarm/jax``."""
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("octoarm")) / "jax"
+
+
+def enable_compile_cache(folder: str | os.PathLike[str] | None) -> None:
+    """Keep compiled kernels in ``folder`` so a later process skips compilation.
+
+    ``None`` or ``"none"``: no cache. Raises ``NotADirectoryError`` when
+    ``folder`` exists and is not a folder.
+    """
+    if folder is None or str(folder).lower() == "none":
+        return
+    import jax
+
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"compile cache {path} exists and is not a folder; give a folder "
+                                 "or 'none'")
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
+
+
+def configure_process(compile_cache: str | os.PathLike[str] | None = None, *,
+                      all_cores: bool = True) -> None:
+    """What the command line sets: 64-bit floats, the compile cache and (``all_cores``) the cores."""
+    enable_x64()
+    enable_compile_cache(compile_cache)
+    if all_cores:
+        use_all_cpu_cores()
+
+
+__all__ = [
+    "COMPILE_CACHE_MIN_S",
+    "Float64Required",
+    "configure_process",
+    "default_compile_cache",
+    "enable_compile_cache",
+    "enable_x64",
+    "require_x64",
+    "use_all_cpu_cores",
+    "usable_cores",
+    "x64_enabled",
+]
