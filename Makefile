@@ -1,19 +1,27 @@
 # octoarm: two entry points that work on a fresh clone.
 #   make reproduce   create .venv, install, run every study of the paper into out/ (report.html)
-#   make test        create .venv if needed, install, run the test suite
+#   make test        create .venv if needed, install, run the test suite (and its fast part on
+#                    the newest Python found, in .venv-newest)
+# Both install the exact tested package set of constraints.txt.
 PYTHON ?= python3
+# the newest Python the package is tested on: python3.13 on the PATH, else pyenv's 3.13
+NEWEST_PYTHON ?= $(shell (python3.13 -c "" >/dev/null 2>&1 && echo python3.13) || \
+  ls -d $$(pyenv root 2>/dev/null || echo $$HOME/.pyenv)/versions/3.13*/bin/python3.13 2>/dev/null | tail -n 1)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+NEWEST_VENV := .venv-newest
+NEWEST_STAMP := $(NEWEST_VENV)/.installed
+PIP_INSTALL = -m pip install --quiet -c constraints.txt
 
-.PHONY: reproduce test bench clean
+.PHONY: reproduce test test-newest bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet -e ".[test]"
+$(STAMP): pyproject.toml constraints.txt | $(PY)
+	$(PY) $(PIP_INSTALL) -e ".[test]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)
@@ -21,6 +29,22 @@ reproduce: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+	$(MAKE) --no-print-directory test-newest
+
+# The fast part of the suite on the newest Python the package claims, when it is installed.
+test-newest:
+	@if [ -n "$(NEWEST_PYTHON)" ]; then \
+	  $(MAKE) --no-print-directory $(NEWEST_STAMP) && \
+	  $(NEWEST_VENV)/bin/python -m pytest -q -m "not slow" -p no:cacheprovider \
+	    tests/test_package.py tests/test_config_cli.py tests/test_api.py tests/test_fit_ellipse.py \
+	    tests/test_model.py; \
+	else echo "test-newest: no Python 3.13 found, skipped"; fi
+
+$(NEWEST_STAMP): pyproject.toml constraints.txt
+	$(NEWEST_PYTHON) -m venv $(NEWEST_VENV)
+	$(NEWEST_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(NEWEST_VENV)/bin/python $(PIP_INSTALL) -e ".[test]"
+	touch $(NEWEST_STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
@@ -28,4 +52,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_limits.py
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) $(NEWEST_VENV) out
