@@ -93,12 +93,12 @@ def _config_error(data) -> str:
         ),
         (
             {"activation": {"kind": "constant", "values": [0.2] * 60 + [-0.1]}},
-            ["activation.values", "muscle 60", "-0.1"],
+            ["activation.values[60]", "-0.1", "[0, 1]"],
         ),
         ({"activation": {"kind": "constant"}}, ["activation.values", "required"]),
         (
             {"activation": {"kind": "bend", "dorsal": 1.2, "ventral": 0.3}},
-            ["activation.dorsal", "1.2", "[0, 1]"],
+            ["activation.dorsal", "1.2", "less than or equal to 1"],
         ),
         ({"activation": {"kind": "wave", "tau_s": 0.0}}, ["activation.tau_s", "0.0"]),
         (
@@ -157,9 +157,6 @@ def test_defaults_resolve_to_model_values():
             "baumgarte_omega": 200.0,
             "drag_area": "side",
             "drag_velocity": "centroid",
-            # Not a MODEL.md value: the package's choice for the stiffness method
-            # (see StaticPressureLoad); the config follows the builder's default.
-            "static_pressure_load": _BUILD_ARM_DEFAULTS["static_pressure_load"].value,
             "clamp_base": True,
         },
         "muscle": {  # MODEL.md 4.2-4.5, 4.7
@@ -188,6 +185,17 @@ def test_defaults_resolve_to_model_values():
             "rtol": 1e-6,
             "atol_position_m": 1e-9,
             "atol_velocity_m_s": 1e-7,
+            "max_step_s": 0.01,  # the integrator's step ceiling (StepControl.h_max)
+        },
+        "probe": {  # STIFFNESS.md 2, the paper's F_ext and 16 directions
+            "force_n": 0.01,
+            "interval_s": 0.002,
+            "n_directions": 16,
+            "steps": 16,
+            "force_split": "each",
+            # Not a MODEL.md value: the package's choice for the stiffness method
+            # (see StaticPressureLoad); the config follows the builder's default.
+            "static_pressure_load": _BUILD_ARM_DEFAULTS["static_pressure_load"].value,
         },
     }
     params = build_params(parse_config({}))
@@ -309,13 +317,13 @@ def test_simulate_writes_a_complete_dataset(tiny_run):
         np.testing.assert_allclose(dataset_segment_activation(ds), TINY_ACTIVATION)
 
 
-def test_simulate_keeps_a_finished_result_unless_forced(tiny_run, capsys):
+def test_simulate_keeps_a_finished_result_unless_recomputed(tiny_run, capsys):
     _, config, out = tiny_run
     before = out.stat().st_mtime_ns
     assert main(["simulate", str(config), "-o", str(out), "--no-progress"]) == EXIT_OK
     assert "already holds" in capsys.readouterr().out
     assert out.stat().st_mtime_ns == before
-    assert main(["simulate", str(config), "-o", str(out), "--no-progress", "--force"]) == EXIT_OK
+    assert main(["simulate", str(config), "-o", str(out), "--no-progress", "--recompute"]) == EXIT_OK
     assert "wrote" in capsys.readouterr().out
     assert out.stat().st_mtime_ns != before
 

@@ -50,7 +50,7 @@ def test_engine_recovers_closed_form_spring_stiffness(example):
     model = example.single_mass(k_x=300.0, k_y=40.0, angle_deg=25.0)
     state = example.SpringState(jnp.zeros((1, 1, 2)), jnp.zeros((1, 1, 2)))
     field = measure_stiffness(
-        model, state, jnp.ones((1,)), [0], ProbeSettings(force_n=1e-3, duration_s=0.05),
+        model, state, jnp.ones((1,)), [0], ProbeSettings(force_n=1e-3, interval_s=0.05),
         progress=False,
     )
     expected = example.closed_form_stiffness(model)
@@ -67,7 +67,7 @@ def test_activation_scales_spring_stiffness(example):
     model = example.single_mass()
     state = example.SpringState(jnp.zeros((2, 1, 2)), jnp.zeros((2, 1, 2)))
     field = measure_stiffness(
-        model, state, jnp.array([1.0, 0.25]), [0], ProbeSettings(force_n=1e-3, duration_s=0.05),
+        model, state, jnp.array([1.0, 0.25]), [0], ProbeSettings(force_n=1e-3, interval_s=0.05),
         progress=False,
     )
     np.testing.assert_allclose(np.asarray(field.K[1, 0]), 0.25 * np.asarray(field.K[0, 0]),
@@ -181,10 +181,10 @@ def test_stiffness_against_probe_interval(small_arm):
     durations = [0.002, 0.001, 0.0005, 0.00025]
     tan, perp = [], []
     for d in durations:
-        el = _field(params, state, act, ProbeSettings(duration_s=d), sites=[1]).ellipse
+        el = _field(params, state, act, ProbeSettings(interval_s=d), sites=[1]).ellipse
         tan.append(float(el.tangential_stiffness[0, 0]))
         perp.append(float(el.perpendicular_stiffness[0, 0]))
-    fine = _field(params, state, act, ProbeSettings(duration_s=durations[-1]), sites=[1],
+    fine = _field(params, state, act, ProbeSettings(interval_s=durations[-1]), sites=[1],
                   probe_steps=32).ellipse
     np.testing.assert_allclose(float(fine.tangential_stiffness[0, 0]), tan[-1], rtol=1e-4)
     assert (max(perp) - min(perp)) / np.mean(perp) < 0.05, perp  # measured spread 4.6 %
@@ -200,7 +200,7 @@ def test_with_external_tangential_stiffness_scales_as_inverse_interval(small_arm
     assert params.static_pressure_load is StaticPressureLoad.WITH_EXTERNAL
     durations = [0.001, 0.0005, 0.00025]
     k = np.array([
-        np.asarray(_field(params, state, act, ProbeSettings(duration_s=d), sites=[1]).ellipse
+        np.asarray(_field(params, state, act, ProbeSettings(interval_s=d), sites=[1]).ellipse
                    .tangential_stiffness)[0, 0]
         for d in durations
     ])
@@ -244,7 +244,7 @@ def test_bad_probe_settings_raise(small_arm):
     with pytest.raises(ValueError, match="force_n.*0"):
         ProbeSettings(force_n=0.0)
     with pytest.raises(ValueError, match="duration_s.*0"):
-        ProbeSettings(duration_s=0.0)
+        ProbeSettings(interval_s=0.0)
     model = OctopusArmModel(params)
     states = ArmState(state.positions[None], state.velocities[None])
     with pytest.raises(ValueError, match="site 7 does not exist"):

@@ -275,7 +275,7 @@ FINITE_SHORT_RTOL = 1e-2
 def test_finite_estimate_tends_to_instantaneous_limit(arm):
     model, states, acts = arm
     inst = instantaneous_limit(model, states, acts, SITES)
-    fields = [measure_stiffness(model, states, acts, SITES, ProbeSettings(force_n=1.0, duration_s=dt),
+    fields = [measure_stiffness(model, states, acts, SITES, ProbeSettings(force_n=1.0, interval_s=dt),
                                 progress=False) for dt in (1e-5, 1e-6)]
     errs = [_rel_err(np.asarray(stiffness_field(f.probes, variant=1).K[0]),
                      np.asarray(inst.K[0, :, 1])) for f in fields]

@@ -1,76 +1,77 @@
-"""Strict TOML configuration of one simulation run (DESIGN.md: config -> params, state, schedule).
+"""The one configuration of octoarm: a strict TOML schema for simulations, probes and studies.
 
-A configuration file describes one run of :func:`octoarm.sim.simulate.simulate`.
-Every section and every key is optional; a missing key takes the default of
-MODEL.md, read from the model's own builders (so the two cannot drift
-apart). Unknown sections or keys, values of the wrong type and bad values are
-:class:`ConfigError` naming the full dotted key (``arm.length_m``) and the
-value. Value checks are the builders' own (:func:`~octoarm.model.params.tapered_arm`,
-:meth:`~octoarm.sim.schedules.TravellingWave.build`, ...), re-raised with the
-key; the muscle laws and the time grid, which have no builder, are checked
-here. Every number must be finite (TOML allows ``nan`` and ``inf``).
+One file describes a simulation (``[arm]``, ``[muscle]``, ``[initial]``,
+``[activation]``, ``[simulation]``), how its stiffness is probed
+(``[probe]``) and, for the paper's studies, each study's settings
+(``[study.reaching]``, ``[study.bending]``, ``[study.theory]``,
+``[study.robustness]``, ``[study.probe_interval]``). ``[profile.NAME]``
+tables hold named overrides in the same layout (``[profile.quick.simulation]
+rtol = 1e-4``), applied by ``load_config(path, profile="quick")``.
 
-Schema (defaults in brackets; MODEL.md section in parentheses)::
+The schema is the pydantic models below. A missing simulation or probe key
+takes the default of MODEL.md (read from the model's own builders and
+:class:`~octoarm.stiffness.probe.ProbeSettings`, so they cannot drift
+apart); the studies' settings have no defaults here: the study files in
+``configs/`` (package data, :func:`packaged_config`) are their defaults.
+Unknown sections or keys, values of the wrong type and bad values are
+:class:`ConfigError` naming the dotted key (``arm.length_m``), the value and,
+for an unknown key, the nearest valid one. Every number must be finite.
 
-    [arm]          shape = "tapered" | "square" ["tapered"] (2, 9.2)
-                   n_segments [20], length_m [0.24]
-                   width_base_m [0.015], width_tip_m [0.001]     (tapered only)
-                   rest_over_optimal [0.8], rho_arm [1042], rho_sea [1022],
-                   gravity [9.81], c_tan [0.0256], c_per [1.013],
-                   baumgarte_zeta [1], baumgarte_omega [200],
-                   drag_area = "side" | "projected+surface" ["side"],
-                   drag_velocity = "centroid" | "node" ["centroid"],
-                   static_pressure_load = "configuration_only" | "with_external"
-                   [build_arm's default: "with_external", STIFFNESS.md 1], clamp_base [true]
-    [muscle]       law = "hill" | "linear" ["hill"] (4.2-4.7)
-      hill:        sigma_max [8e4], v_max_per_lm [10], fv_smoothing [0.02],
-                   c_visc [0], velocity_dependent [true],
-                   curves = "placeholder" ["placeholder"] (4.5), or a table
-      [muscle.curves]  active_lambda, active_value, passive_lambda,
-                   passive_value (arrays, all required; PCHIP interpolation)
-      linear:      active_modulus [1.32e5], passive_modulus [2e3],
-                   damping_coefficient [9], zero_force_fraction [0.8] (4.6)
-    [initial]      posture = "straight" | "bent" ["straight"] (9.1)
-      bent:        straight_length_m [0.024], radius_m [0.02],
-                   bend_angle_deg [135], rotation_deg [0]
-    [activation]   kind = "wave" | "bend" | "constant" | "tabulated" ["wave"] (9)
-      wave:        a_max [1], tau_s [0.02], t0_s [0], travel_time_s [1],
-                   gain_ventral [1], gain_dorsal [1], gain_transverse [1]
-      bend:        dorsal, ventral (required), transverse [0.5]
+Keys (units in the names; MODEL.md sections in parentheses)::
+
+    [arm]          shape = "tapered" | "square" (2, 9.2), n_segments, length_m,
+                   width_base_m, width_tip_m (tapered only), rest_over_optimal,
+                   rho_arm, rho_sea, gravity, c_tan, c_per, baumgarte_zeta,
+                   baumgarte_omega, drag_area = "side" | "projected+surface",
+                   drag_velocity = "centroid" | "node", clamp_base (7)
+    [muscle]       law = "hill" | "linear" (4.2-4.7)
+      hill:        sigma_max, v_max_per_lm, fv_smoothing, c_visc, velocity_dependent,
+                   curves = "placeholder" (4.5) or a [muscle.curves] table
+                   (active_lambda, active_value, passive_lambda, passive_value)
+      linear:      active_modulus, passive_modulus, damping_coefficient, zero_force_fraction
+    [initial]      posture = "straight" | "bent" (9.1)
+      bent:        straight_length_m, radius_m, bend_angle_deg, rotation_deg
+    [activation]   kind = "wave" | "bend" | "constant" | "tabulated" (9)
+      wave:        a_max, tau_s, t0_s, travel_time_s, gain_ventral, gain_dorsal, gain_transverse
+      bend:        dorsal, ventral (required), transverse
       constant:    values (required): one number for every muscle, or 3N+1 numbers
-      tabulated:   times_s (required, increasing), values (required, one row
-                   of 3N+1 numbers per time)
-    [simulation]   duration_s [1.0; MODEL.md gives none: one wave travel time],
-                   output_dt_s [0.001] (8), rtol [1e-6] (8),
-                   atol_position_m [1e-9], atol_velocity_m_s [1e-7] (8)
-
-``duration_s`` must be a whole number of ``output_dt_s``. The posture's
-values depend on the arm's widths and are checked by :func:`build_run`
-(still as :class:`ConfigError`); everything else is checked by
-:func:`parse_config`.
+      tabulated:   times_s (required, increasing), values (one row of 3N+1 per time)
+    [simulation]   duration_s, output_dt_s (a whole number of them), rtol,
+                   atol_position_m, atol_velocity_m_s, max_step_s (8)
+    [probe]        force_n, interval_s, n_directions, steps (fixed Rodas4 steps per
+                   probe), force_split = "each" | "half", static_pressure_load =
+                   "with_external" | "configuration_only" (STIFFNESS.md 1-2)
+    [study.NAME]   the settings of study NAME (see each *StudyConfig below)
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
+import copy
 import difflib
 import enum
 import inspect
 import math
 import os
-import re
 import reprlib
 import tomllib
 import types
 import typing
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
+from importlib import resources
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, Literal
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from octoarm.model.layout import n_muscles
 from octoarm.model.muscle import (
@@ -99,10 +100,17 @@ from octoarm.sim.schedules import (
     TravellingWave,
 )
 from octoarm.sim.simulate import POSITION_ATOL_M, VELOCITY_ATOL_M_S
+from octoarm.stiffness.interface import DEFAULT_PROBE_STEPS, ForceSplit
+from octoarm.stiffness.probe import ProbeSettings
 
 #: Relative slack when checking that duration_s is a whole number of output_dt_s
 #: (TOML decimals such as 1.5 / 0.005 are not exact in binary).
 GRID_RELATIVE_SLACK = 1e-9
+
+#: The simulation sections (what :func:`build_run` reads).
+SECTIONS = ("arm", "muscle", "initial", "activation", "simulation")
+#: Every top-level table of a configuration (``profile`` is applied before validation).
+ALL_SECTIONS = (*SECTIONS, "probe", "study")
 
 
 class ConfigError(ValueError):
@@ -110,20 +118,54 @@ class ConfigError(ValueError):
 
 
 def _keyword_defaults(fn) -> dict[str, Any]:
-    """Default values of the keyword parameters of ``fn``."""
-    return {
-        name: p.default
-        for name, p in inspect.signature(fn).parameters.items()
-        if p.default is not inspect.Parameter.empty
-    }
+    return {name: p.default for name, p in inspect.signature(fn).parameters.items()
+            if p.default is not inspect.Parameter.empty}
 
 
 _ARM = _keyword_defaults(build_arm)
 _TAPERED = _keyword_defaults(tapered_arm)
 _WAVE = _keyword_defaults(TravellingWave.build)
 _BEND = _keyword_defaults(DifferentialBend.build)
-_HILL = HillMuscleLaw()
-_LINEAR = LinearMuscleLaw()
+
+
+def _field_defaults(cls) -> dict[str, Any]:
+    """The plain default values of a Module's fields (no instance: that would build arrays)."""
+    import dataclasses
+
+    return {f.name: f.default for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING}
+
+
+_HILL = _field_defaults(HillMuscleLaw)
+_LINEAR = _field_defaults(LinearMuscleLaw)
+_PROBE = _field_defaults(ProbeSettings)
+_POSTURE = _field_defaults(BentPosture)
+_STEP = _field_defaults(StepControl)
+
+# --------------------------------------------------------------------------- value types
+
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+Fraction = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1)]
+Count = Annotated[int, Field(strict=True, ge=1)]
+Flag = Annotated[bool, Field(strict=True)]
+Numbers = Annotated[tuple[Number, ...], Field(min_length=1)]
+PositiveNumbers = Annotated[tuple[Positive, ...], Field(min_length=1)]
+
+
+def _increasing(key: str, values) -> None:
+    if values is not None and np.any(np.diff(np.asarray(values, dtype=np.float64)) <= 0):
+        raise ConfigError(f"{key} = {_SHORT.repr(list(values))}: must be strictly increasing")
+
+
+class _Table(BaseModel):
+    """A TOML table: unknown keys are errors, values are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=False)
+
+
+# --------------------------------------------------------------------------- the simulation
 
 
 class ArmShape(enum.Enum):
@@ -133,217 +175,435 @@ class ArmShape(enum.Enum):
     SQUARE = "square"
 
 
-class MuscleLawKind(enum.Enum):
-    """Muscle law: Hill-type (MODEL.md 4.2, default) or linear (4.6)."""
-
-    HILL = "hill"
-    LINEAR = "linear"
-
-
-class PostureKind(enum.Enum):
-    """Initial posture: the straight rest arm, or the bent reaching posture (MODEL.md 9.1)."""
-
-    STRAIGHT = "straight"
-    BENT = "bent"
-
-
-class ActivationKind(enum.Enum):
-    """Activation command (MODEL.md 9): travelling wave, differential bend, constant, tabulated."""
-
-    WAVE = "wave"
-    BEND = "bend"
-    CONSTANT = "constant"
-    TABULATED = "tabulated"
-
-
-# --------------------------------------------------------------------------- the config objects
-
-
-class ArmConfig(eqx.Module):
+class ArmConfig(_Table):
     """``[arm]``: geometry and every :func:`~octoarm.model.params.build_arm` keyword.
 
     ``width_base_m`` / ``width_tip_m`` are None for the square arm (w = l = L/N).
     """
 
     shape: ArmShape = ArmShape.TAPERED
-    n_segments: int = _TAPERED["n_segments"]
-    length_m: float = _TAPERED["length_m"]
-    width_base_m: float | None = _TAPERED["width_base_m"]
-    width_tip_m: float | None = _TAPERED["width_tip_m"]
-    rest_over_optimal: float = _ARM["rest_over_optimal"]
-    rho_arm: float = _ARM["rho_arm"]
-    rho_sea: float = _ARM["rho_sea"]
-    gravity: float = _ARM["gravity"]
-    c_tan: float = _ARM["c_tan"]
-    c_per: float = _ARM["c_per"]
-    baumgarte_zeta: float = _ARM["baumgarte_zeta"]
-    baumgarte_omega: float = _ARM["baumgarte_omega"]
+    n_segments: Count = _TAPERED["n_segments"]
+    length_m: Positive = _TAPERED["length_m"]
+    width_base_m: Positive | None = _TAPERED["width_base_m"]
+    width_tip_m: Positive | None = _TAPERED["width_tip_m"]
+    rest_over_optimal: Positive = _ARM["rest_over_optimal"]
+    rho_arm: Positive = _ARM["rho_arm"]
+    rho_sea: NonNegative = _ARM["rho_sea"]
+    gravity: NonNegative = _ARM["gravity"]
+    c_tan: NonNegative = _ARM["c_tan"]
+    c_per: NonNegative = _ARM["c_per"]
+    baumgarte_zeta: NonNegative = _ARM["baumgarte_zeta"]
+    baumgarte_omega: NonNegative = _ARM["baumgarte_omega"]
     drag_area: DragArea = _ARM["drag_area"]
     drag_velocity: DragVelocity = _ARM["drag_velocity"]
-    static_pressure_load: StaticPressureLoad = _ARM["static_pressure_load"]
-    clamp_base: bool = _ARM["clamp_base"]
+    clamp_base: Flag = _ARM["clamp_base"]
 
-    WIDTH_KEYS: ClassVar[tuple[str, ...]] = ("width_base_m", "width_tip_m")
+    @model_validator(mode="after")
+    def _square_has_no_widths(self):
+        if self.shape is ArmShape.SQUARE:
+            for key in ("width_base_m", "width_tip_m"):
+                if key in self.model_fields_set and getattr(self, key) is not None:
+                    raise ConfigError(f"arm.{key} = {getattr(self, key)!r}: does not apply to "
+                                      "shape = 'square' (w = L/N)")
+            object.__setattr__(self, "width_base_m", None)
+            object.__setattr__(self, "width_tip_m", None)
+        elif self.width_base_m is None or self.width_tip_m is None:
+            raise ConfigError("arm: shape = 'tapered' needs width_base_m and width_tip_m")
+        return self
 
 
-class TabulatedCurvesConfig(eqx.Module):
+class TabulatedCurvesConfig(_Table):
     """``[muscle.curves]``: tabulated f_a, f_p (MODEL.md 4.5), lambdas strictly increasing."""
 
-    active_lambda: tuple[float, ...]
-    active_value: tuple[float, ...]
-    passive_lambda: tuple[float, ...]
-    passive_value: tuple[float, ...]
+    active_lambda: Numbers
+    active_value: Numbers
+    passive_lambda: Numbers
+    passive_value: Numbers
 
 
-class HillMuscleConfig(eqx.Module):
-    """``[muscle] law = "hill"`` (MODEL.md 4.2-4.5, 4.7); ``curves`` None is the placeholder."""
+class HillMuscleConfig(_Table):
+    """``[muscle] law = "hill"`` (MODEL.md 4.2-4.5, 4.7); ``curves`` "placeholder" or a table."""
 
-    sigma_max: float = float(_HILL.sigma_max)
-    v_max_per_lm: float = float(_HILL.v_max_per_lm)
-    fv_smoothing: float = float(_HILL.fv_smoothing)
-    c_visc: float = float(_HILL.c_visc)
-    velocity_dependent: bool = _HILL.velocity_dependent
-    curves: TabulatedCurvesConfig | None = None
-
-    POSITIVE: ClassVar[tuple[str, ...]] = ("sigma_max", "v_max_per_lm")
-    NONNEGATIVE: ClassVar[tuple[str, ...]] = ("fv_smoothing", "c_visc")
+    law: Literal["hill"] = "hill"
+    sigma_max: Positive = float(_HILL["sigma_max"])
+    v_max_per_lm: Positive = float(_HILL["v_max_per_lm"])
+    fv_smoothing: NonNegative = float(_HILL["fv_smoothing"])
+    c_visc: NonNegative = float(_HILL["c_visc"])
+    velocity_dependent: Flag = _HILL["velocity_dependent"]
+    curves: Literal["placeholder"] | TabulatedCurvesConfig = "placeholder"
 
 
-class LinearMuscleConfig(eqx.Module):
+class LinearMuscleConfig(_Table):
     """``[muscle] law = "linear"`` (MODEL.md 4.6)."""
 
-    active_modulus: float = float(_LINEAR.active_modulus)
-    passive_modulus: float = float(_LINEAR.passive_modulus)
-    damping_coefficient: float = float(_LINEAR.damping_coefficient)
-    zero_force_fraction: float = float(_LINEAR.zero_force_fraction)
-
-    POSITIVE: ClassVar[tuple[str, ...]] = ()
-    NONNEGATIVE: ClassVar[tuple[str, ...]] = (
-        "active_modulus",
-        "passive_modulus",
-        "damping_coefficient",
-        "zero_force_fraction",
-    )
+    law: Literal["linear"] = "linear"
+    active_modulus: NonNegative = float(_LINEAR["active_modulus"])
+    passive_modulus: NonNegative = float(_LINEAR["passive_modulus"])
+    damping_coefficient: NonNegative = float(_LINEAR["damping_coefficient"])
+    zero_force_fraction: NonNegative = float(_LINEAR["zero_force_fraction"])
 
 
-class StraightPostureConfig(eqx.Module):
-    """``[initial] posture = "straight"``: the straight rest arm at rest (no keys).
+class StraightPostureConfig(_Table):
+    """``[initial] posture = "straight"``: the straight rest arm at rest (no other keys)."""
 
-    ``posture = "bent"`` is :class:`~octoarm.model.posture.BentPosture` itself.
-    """
+    posture: Literal["straight"] = "straight"
 
 
-class WaveActivationConfig(eqx.Module):
+class BentPostureConfig(_Table):
+    """``[initial] posture = "bent"``: :class:`~octoarm.model.posture.BentPosture` (MODEL.md 9.1)."""
+
+    posture: Literal["bent"] = "bent"
+    straight_length_m: NonNegative = _POSTURE["straight_length_m"]
+    radius_m: Positive = _POSTURE["radius_m"]
+    bend_angle_deg: Number = _POSTURE["bend_angle_deg"]
+    rotation_deg: Number = _POSTURE["rotation_deg"]
+
+
+class WaveActivationConfig(_Table):
     """``[activation] kind = "wave"``: :meth:`TravellingWave.build` keywords (MODEL.md 9.1)."""
 
-    a_max: float = _WAVE["a_max"]
-    tau_s: float = _WAVE["tau_s"]
-    t0_s: float = _WAVE["t0_s"]
-    travel_time_s: float = _WAVE["travel_time_s"]
-    gain_ventral: float = _WAVE["gain_ventral"]
-    gain_dorsal: float = _WAVE["gain_dorsal"]
-    gain_transverse: float = _WAVE["gain_transverse"]
+    kind: Literal["wave"] = "wave"
+    a_max: Fraction = _WAVE["a_max"]
+    tau_s: Positive = _WAVE["tau_s"]
+    t0_s: Number = _WAVE["t0_s"]
+    travel_time_s: Positive = _WAVE["travel_time_s"]
+    gain_ventral: NonNegative = _WAVE["gain_ventral"]
+    gain_dorsal: NonNegative = _WAVE["gain_dorsal"]
+    gain_transverse: NonNegative = _WAVE["gain_transverse"]
 
 
-class BendActivationConfig(eqx.Module):
+class BendActivationConfig(_Table):
     """``[activation] kind = "bend"``: :meth:`DifferentialBend.build` (MODEL.md 9.2)."""
 
-    dorsal: float
-    ventral: float
-    transverse: float = _BEND["transverse"]
+    kind: Literal["bend"] = "bend"
+    dorsal: Fraction
+    ventral: Fraction
+    transverse: Fraction = _BEND["transverse"]
 
 
-class ConstantActivationConfig(eqx.Module):
+def _activation_value(key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{key} = {_SHORT.repr(value)}: expected a number")
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ConfigError(f"{key} = {value!r}: an activation must lie in [0, 1]")
+    return float(value)
+
+
+def _activation_row(key: str, values) -> tuple[float, ...]:
+    if not isinstance(values, list | tuple) or not values:
+        raise ConfigError(f"{key} = {_SHORT.repr(values)}: expected a non-empty array of numbers")
+    return tuple(_activation_value(f"{key}[{i}]", v) for i, v in enumerate(values))
+
+
+class ConstantActivationConfig(_Table):
     """``[activation] kind = "constant"``: one value for all muscles, or 3N+1 values."""
 
+    kind: Literal["constant"] = "constant"
     values: float | tuple[float, ...]
 
+    @field_validator("values", mode="before")
+    @classmethod
+    def _values(cls, value):
+        if isinstance(value, list | tuple):
+            return _activation_row("activation.values", value)
+        return _activation_value("activation.values", value)
 
-class TabulatedActivationConfig(eqx.Module):
+
+class TabulatedActivationConfig(_Table):
     """``[activation] kind = "tabulated"``: rows of 3N+1 activations at ``times_s`` (s)."""
 
-    times_s: tuple[float, ...]
+    kind: Literal["tabulated"] = "tabulated"
+    times_s: Numbers
     values: tuple[tuple[float, ...], ...]
 
+    @field_validator("values", mode="before")
+    @classmethod
+    def _rows(cls, value):
+        if not isinstance(value, list | tuple) or not value:
+            raise ConfigError(f"activation.values = {_SHORT.repr(value)}: expected an array of rows")
+        return tuple(_activation_row(f"activation.values[{i}]", row) for i, row in enumerate(value))
 
-class SimulationSettings(eqx.Module):
+    @model_validator(mode="after")
+    def _times(self):
+        _increasing("activation.times_s", self.times_s)
+        if len(self.values) != len(self.times_s):
+            raise ConfigError(f"activation.values: {len(self.values)} rows for "
+                              f"{len(self.times_s)} times_s")
+        return self
+
+
+class SimulationSettings(_Table):
     """``[simulation]``: time grid (s) and step control (MODEL.md 8)."""
 
-    duration_s: float = 1.0
-    output_dt_s: float = 0.001
-    rtol: float = float(StepControl().rtol)
-    atol_position_m: float = POSITION_ATOL_M
-    atol_velocity_m_s: float = VELOCITY_ATOL_M_S
+    duration_s: Positive = 1.0
+    output_dt_s: Positive = 0.001
+    rtol: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, lt=1)] = float(
+        _STEP["rtol"])
+    atol_position_m: Positive = POSITION_ATOL_M
+    atol_velocity_m_s: Positive = VELOCITY_ATOL_M_S
+    max_step_s: Positive = float(_STEP["h_max"])
 
-    POSITIVE: ClassVar[tuple[str, ...]] = (
-        "duration_s",
-        "output_dt_s",
-        "rtol",
-        "atol_position_m",
-        "atol_velocity_m_s",
-    )
-    NONNEGATIVE: ClassVar[tuple[str, ...]] = ()
-
-
-MuscleConfig = HillMuscleConfig | LinearMuscleConfig
-PostureConfig = StraightPostureConfig | BentPosture
-ActivationConfig = (
-    WaveActivationConfig
-    | BendActivationConfig
-    | ConstantActivationConfig
-    | TabulatedActivationConfig
-)
+    @model_validator(mode="after")
+    def _whole_number_of_steps(self):
+        steps = self.duration_s / self.output_dt_s
+        if round(steps) < 1 or abs(steps - round(steps)) > GRID_RELATIVE_SLACK * steps:
+            raise ConfigError(f"simulation.output_dt_s = {self.output_dt_s!r}: duration_s = "
+                              f"{self.duration_s!r} must be a whole number (>= 1) of output steps")
+        return self
 
 
-class SimulationConfig(eqx.Module):
-    """One simulation, fully resolved (defaults filled in); :meth:`to_dict` for provenance."""
+class ProbeConfig(_Table):
+    """``[probe]``: the perturbation probes (STIFFNESS.md 2) and the static force (STIFFNESS.md 1).
+
+    ``force_n`` F_ext (N); ``interval_s`` the probe interval dt_probe (s);
+    ``n_directions`` equally spaced force directions; ``steps`` fixed Rodas4
+    steps per probe interval; ``force_split``: each of the site's two nodes
+    gets F_ext ("each") or F_ext / 2 ("half"); ``static_pressure_load``: the
+    static force's definition (:class:`~octoarm.model.params.StaticPressureLoad`).
+    """
+
+    force_n: Positive = float(_PROBE["force_n"])
+    interval_s: Positive = float(_PROBE["interval_s"])
+    n_directions: Annotated[int, Field(strict=True, ge=3)] = _PROBE["n_directions"]
+    steps: Count = DEFAULT_PROBE_STEPS
+    force_split: ForceSplit = ForceSplit.EACH
+    static_pressure_load: StaticPressureLoad = _ARM["static_pressure_load"]
+
+
+# --------------------------------------------------------------------------- the studies
+
+
+class ReachingStudyConfig(_Table):
+    """``[study.reaching]`` (Section IV-A): probe every ``probe_dt_s`` (s) over the run, and at
+    ``figure1_time_s`` (s, the paper's Figure 1 instant) when it lies within the run."""
+
+    probe_dt_s: Positive
+    figure1_time_s: NonNegative
+
+
+class BendingLevel(enum.Enum):
+    """How the longitudinal activation level changes across the bending sweep."""
+
+    MEAN_FIXED = "mean_fixed"
+    WEAKER_FIXED = "weaker_fixed"
+
+
+class BendingStudyConfig(_Table):
+    """``[study.bending]`` (Section IV-B); see :mod:`octoarm.experiments.bending`.
+
+    ``bend_angles_deg``: target steady bend angles (deg, increasing, |.| < 180).
+    ``longitudinal_reference`` a_ref and ``transverse`` a_T: activations in (0, 1].
+    ``settle_s`` (s), ``settle_output_dt_s`` (s), ``simulate_approach``: the
+    simulation from the straight arm. ``verify_s`` (s), ``speed_tol_m_s``
+    (m/s): the steady-state check. ``angle_tol_deg``: how closely a steady
+    angle meets its target. ``alternatives``: also sweep the alternative
+    model choices at ``alternative_angles_deg``.
+    """
+
+    bend_angles_deg: Numbers
+    longitudinal_reference: Annotated[float, Field(strict=True, gt=0, le=1)]
+    level: BendingLevel
+    transverse: Annotated[float, Field(strict=True, gt=0, le=1)]
+    settle_s: Positive
+    settle_output_dt_s: Positive
+    simulate_approach: Flag
+    verify_s: Positive
+    speed_tol_m_s: Positive
+    angle_tol_deg: Positive
+    alternatives: Flag
+    alternative_angles_deg: Numbers
+
+    @model_validator(mode="after")
+    def _angles(self):
+        for key in ("bend_angles_deg", "alternative_angles_deg"):
+            values = getattr(self, key)
+            _increasing(f"study.bending.{key}", values)
+            if any(abs(a) >= 180 for a in values):
+                raise ConfigError(f"study.bending.{key} = {list(values)}: angles must lie in "
+                                  "(-180, 180) deg")
+        return self
+
+
+class TheoryStudyConfig(_Table):
+    """``[study.theory]`` (Section V-B): the analytic models at the last time of the reach."""
+
+    time_index: Annotated[int, Field(strict=True)] = -1
+
+
+class LinearLimitWhere(enum.Enum):
+    """Where the robustness study computes the exact F -> 0 limit (the error reference)."""
+
+    EVERY_INTERVAL = "every_interval"
+    BASELINE_INTERVAL = "baseline_interval"
+    NONE = "none"
+
+
+class RobustnessStudyConfig(_Table):
+    """``[study.robustness]`` (Section VI); see :mod:`octoarm.experiments.robustness`.
+
+    ``forces_n`` (N) and ``intervals_s`` (s): the sweep grid, increasing; it
+    must contain ``baseline_force_n``, ``large_force_n`` and
+    ``baseline_interval_s``. ``interval_forces_n``: the forces probed at the
+    intervals other than the baseline one ("all": every force); they must
+    include the baseline and large forces. ``linear``: where the exact F -> 0
+    limit is computed. ``steps_check_factor``: Figure 13's pair is also probed
+    with this many times the probe steps at the distal sites (0 skips it).
+    """
+
+    forces_n: PositiveNumbers
+    intervals_s: PositiveNumbers
+    baseline_force_n: Positive
+    large_force_n: Positive
+    baseline_interval_s: Positive
+    interval_forces_n: PositiveNumbers | Literal["all"]
+    steps_check_factor: Annotated[int, Field(strict=True, ge=0)]
+    linear: LinearLimitWhere
+
+    @model_validator(mode="after")
+    def _grid(self):
+        key = "study.robustness"
+        _increasing(f"{key}.forces_n", self.forces_n)
+        _increasing(f"{key}.intervals_s", self.intervals_s)
+        for name, grid in (("baseline_force_n", self.forces_n), ("large_force_n", self.forces_n),
+                           ("baseline_interval_s", self.intervals_s)):
+            value = getattr(self, name)
+            if not np.any(np.isclose(grid, value, rtol=1e-12, atol=0.0)):
+                raise ConfigError(f"{key}.{name} = {value!r}: not in the sweep {list(grid)}")
+        if self.interval_forces_n != "all":
+            sub = self.interval_forces_n
+            _increasing(f"{key}.interval_forces_n", sub)
+            for value in [*sub, self.baseline_force_n, self.large_force_n]:
+                if not np.any(np.isclose(self.forces_n, value, rtol=1e-12, atol=0.0)):
+                    raise ConfigError(f"{key}.interval_forces_n: {value!r} is not in forces_n "
+                                      f"{list(self.forces_n)}")
+            for value in (self.baseline_force_n, self.large_force_n):
+                if not np.any(np.isclose(sub, value, rtol=1e-12, atol=0.0)):
+                    raise ConfigError(f"{key}.interval_forces_n = {list(sub)}: must include "
+                                      f"{value!r} (Figure 13's pair)")
+        return self
+
+
+class ProbeIntervalStudyConfig(_Table):
+    """``[study.probe_interval]``; see :mod:`octoarm.experiments.probe_interval`.
+
+    ``intervals_s``: dt_probe of the small-force estimate (s);
+    ``finite_intervals_s``: those of the 16-direction estimate (among
+    ``intervals_s``, including the ``[probe]`` interval). ``reaching_times_s``:
+    states of the reach (s). ``site_fractions``: sites at these fractions of
+    the arm. ``long_probe_steps``: fixed steps of probes longer than the
+    ``[probe]`` interval. ``include_bent_arm``: add the bent arm of
+    ``bent_arm_config`` (a packaged configuration's name or a TOML path),
+    simulated ``bend_settle_s`` (s) then solved to equilibrium.
+    """
+
+    intervals_s: PositiveNumbers
+    finite_intervals_s: PositiveNumbers
+    reaching_times_s: Annotated[tuple[NonNegative, ...], Field(min_length=1)]
+    site_fractions: Annotated[tuple[Annotated[float, Field(strict=True, gt=0, le=1)], ...],
+                              Field(min_length=1)]
+    long_probe_steps: Count
+    include_bent_arm: Flag
+    bend_settle_s: Positive
+    bent_arm_config: str = "bending"
+
+    @model_validator(mode="after")
+    def _grids(self):
+        _increasing("study.probe_interval.intervals_s", self.intervals_s)
+        _increasing("study.probe_interval.finite_intervals_s", self.finite_intervals_s)
+        if not set(self.finite_intervals_s) <= set(self.intervals_s):
+            raise ConfigError(f"study.probe_interval.finite_intervals_s = "
+                              f"{list(self.finite_intervals_s)}: must be among intervals_s")
+        return self
+
+
+class StudyTables(_Table):
+    """``[study]``: one optional table of settings per study."""
+
+    reaching: ReachingStudyConfig | None = None
+    bending: BendingStudyConfig | None = None
+    theory: TheoryStudyConfig | None = None
+    robustness: RobustnessStudyConfig | None = None
+    probe_interval: ProbeIntervalStudyConfig | None = None
+
+
+# --------------------------------------------------------------------------- the whole file
+
+
+def _tag(key: str, default: str):
+    def pick(value):
+        if isinstance(value, Mapping):
+            return value.get(key, default)
+        return getattr(value, key, default)
+    return Discriminator(pick)
+
+
+MuscleConfig = Annotated[
+    Annotated[HillMuscleConfig, Tag("hill")] | Annotated[LinearMuscleConfig, Tag("linear")],
+    _tag("law", "hill")]
+PostureConfig = Annotated[
+    Annotated[StraightPostureConfig, Tag("straight")] | Annotated[BentPostureConfig, Tag("bent")],
+    _tag("posture", "straight")]
+ActivationConfig = Annotated[
+    Annotated[WaveActivationConfig, Tag("wave")] | Annotated[BendActivationConfig, Tag("bend")]
+    | Annotated[ConstantActivationConfig, Tag("constant")]
+    | Annotated[TabulatedActivationConfig, Tag("tabulated")],
+    _tag("kind", "wave")]
+
+#: Variant tables: section -> (the key naming the variant, its values).
+VARIANTS = {"muscle": ("law", ("hill", "linear")), "initial": ("posture", ("straight", "bent")),
+            "activation": ("kind", ("wave", "bend", "constant", "tabulated"))}
+
+
+class Config(_Table):
+    """One configuration, fully resolved (defaults filled in); :meth:`to_dict` for provenance."""
 
     arm: ArmConfig = ArmConfig()
     muscle: MuscleConfig = HillMuscleConfig()
     initial: PostureConfig = StraightPostureConfig()
     activation: ActivationConfig = WaveActivationConfig()
     simulation: SimulationSettings = SimulationSettings()
+    probe: ProbeConfig = ProbeConfig()
+    study: StudyTables = StudyTables()
 
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        """The complete resolved configuration as plain TOML-able values.
+    @model_validator(mode="after")
+    def _activation_size(self):
+        act, n = self.activation, n_muscles(self.arm.n_segments)
+        rows = ([act.values] if isinstance(act, ConstantActivationConfig)
+                and isinstance(act.values, tuple) else
+                act.values if isinstance(act, TabulatedActivationConfig) else [])
+        for row in rows:
+            if len(row) != n:
+                raise ConfigError(f"activation.values: a row of {len(row)} numbers; the arm of "
+                                  f"{self.arm.n_segments} segments has 3N+1 = {n} muscles")
+        return self
 
-        ``parse_config(cfg.to_dict()) == cfg``.
+    def to_dict(self, *, study: str | None = None) -> dict[str, Any]:
+        """The configuration as plain TOML-able values: ``parse_config(cfg.to_dict()) == cfg``.
+
+        ``study``: keep only that study's table under ``study`` (what its result depends on).
         """
-        out = {name: _plain_fields(getattr(self, name)) for name in SECTIONS}
-        for name, (tag, kinds) in _VARIANTS.items():
-            out[name] = {tag: _kind_of(kinds, getattr(self, name)).value, **out[name]}
-        if isinstance(self.muscle, HillMuscleConfig):
-            curves = self.muscle.curves
-            out["muscle"]["curves"] = "placeholder" if curves is None else _plain_fields(curves)
+        out = self.model_dump(mode="json", exclude_none=True)
+        if study is not None:
+            out["study"] = {k: v for k, v in out.get("study", {}).items() if k == study}
+        if not out.get("study"):
+            out.pop("study", None)
         return out
 
+    def simulation_dict(self) -> dict[str, Any]:
+        """The simulation sections only (:data:`SECTIONS`)."""
+        return {k: v for k, v in self.to_dict().items() if k in SECTIONS}
 
-SECTIONS = ("arm", "muscle", "initial", "activation", "simulation")
-
-#: Sections with variants: section -> (the key naming the variant, {variant: config class}).
-_VARIANTS: dict[str, tuple[str, dict[enum.Enum, type]]] = {
-    "muscle": (
-        "law",
-        {MuscleLawKind.HILL: HillMuscleConfig, MuscleLawKind.LINEAR: LinearMuscleConfig},
-    ),
-    "initial": (
-        "posture",
-        {PostureKind.STRAIGHT: StraightPostureConfig, PostureKind.BENT: BentPosture},
-    ),
-    "activation": (
-        "kind",
-        {
-            ActivationKind.WAVE: WaveActivationConfig,
-            ActivationKind.BEND: BendActivationConfig,
-            ActivationKind.CONSTANT: ConstantActivationConfig,
-            ActivationKind.TABULATED: TabulatedActivationConfig,
-        },
-    ),
-}
+    def replace(self, changes: Mapping[str, Any]) -> Config:
+        """A copy with ``changes`` merged in: a nested mapping or dotted keys (``"probe.force_n"``)."""
+        return parse_config(merge(self.to_dict(), nest(changes)))
 
 
-def _kind_of(kinds: dict[enum.Enum, type], obj: Any) -> enum.Enum:
-    return next(kind for kind, cls in kinds.items() if type(obj) is cls)
+# --------------------------------------------------------------------------- errors
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlist = 8
+_SHORT.maxstring = 60
 
 
 def _plain(value: Any) -> Any:
@@ -354,262 +614,288 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def _plain_fields(obj: Any) -> dict[str, Any]:
-    """Fields of a config object as plain values; None (not applicable) and sub-tables left out."""
-    out = {}
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        if value is not None and not isinstance(value, eqx.Module):
-            out[f.name] = _plain(value)
+def _walk(loc: tuple) -> tuple[str, type | None]:
+    """The dotted key of a pydantic error location, and the model that owns its last part."""
+    model: Any = Config
+    parts: list[str] = []
+    i = 0
+    while i < len(loc):
+        part = loc[i]
+        if isinstance(part, int):  # an array index
+            parts[-1] = f"{parts[-1]}[{part}]" if parts else f"[{part}]"
+            i += 1
+            continue
+        fields = getattr(model, "model_fields", None)
+        if not fields or part not in fields:
+            parts.append(str(part))
+            return ".".join(parts), model if isinstance(model, type) else None
+        parts.append(str(part))
+        annotation = fields[part].annotation
+        model = _model_in(annotation, loc[i + 1] if i + 1 < len(loc) else None)
+        # a union puts its tag or the member's label in the location: skip it
+        following = loc[i + 1] if i + 1 < len(loc) else None
+        if isinstance(following, str) and len(_members(annotation)) > 1 and (
+                _is_tag(annotation, following)
+                or following not in getattr(model, "model_fields", {})):
+            i += 1
+        i += 1
+    return ".".join(parts), None
+
+
+def _members(annotation) -> list:
+    """The leaf types of an annotation: Annotated and unions unwrapped."""
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _members(typing.get_args(annotation)[0])
+    if origin in (typing.Union, types.UnionType):
+        return [m for a in typing.get_args(annotation) for m in _members(a)]
+    return [annotation]
+
+
+def _tag_of(model) -> str | None:
+    for name in ("law", "posture", "kind"):
+        field = getattr(model, "model_fields", {}).get(name)
+        if field is not None and isinstance(field.default, str):
+            return field.default
+    return None
+
+
+def _is_tag(annotation, part: str) -> bool:
+    return any(isinstance(m, type) and issubclass(m, BaseModel) and _tag_of(m) == part
+               for m in _members(annotation))
+
+
+def _model_in(annotation, next_part):
+    models = [m for m in _members(annotation) if isinstance(m, type) and issubclass(m, BaseModel)]
+    for m in models:
+        if _tag_of(m) is not None and _tag_of(m) == next_part:
+            return m
+    return models[0] if len(models) == 1 else (models[0] if models else None)
+
+
+def _error_line(error: dict, data: Mapping[str, Any]) -> str:
+    """One line for the first pydantic error: the dotted key, the value and why."""
+    ctx_error = (error.get("ctx") or {}).get("error")
+    if isinstance(ctx_error, ConfigError):
+        return str(ctx_error)
+    loc = tuple(error["loc"])
+    key, owner = _walk(loc)
+    kind = error["type"]
+    if kind == "extra_forbidden":
+        name = key.rsplit(".", 1)[-1]
+        known = list(owner.model_fields) if owner is not None else []
+        what = "section" if "." not in key else "key"
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return f"{key}: unknown {what} (known: {', '.join(known) or 'none'}){hint}"
+    if kind == "missing":
+        return f"{key}: required key is missing"
+    if kind == "union_tag_invalid":
+        section = key.split(".")[0]
+        tag, values = VARIANTS.get(section, ("", ()))
+        value = (data.get(section) or {}).get(tag) if isinstance(data.get(section), Mapping) else None
+        return (f"{section}.{tag} = {value!r}: expected one of "
+                f"{', '.join(map(repr, values))}")
+    value = error.get("input")
+    why = error["msg"]
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        why = "expected a table"
+    elif kind == "enum":
+        why = f"expected one of {error.get('ctx', {}).get('expected', '')}"
+    elif kind == "literal_error":
+        why = f"expected {error.get('ctx', {}).get('expected', '')}"
+    elif kind == "finite_number":
+        why = "expected a finite number"
+    return f"{key} = {_SHORT.repr(_plain(value))}: {why}"
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def nest(changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"probe.force_n": 0.1}`` -> ``{"probe": {"force_n": 0.1}}`` (nested mappings pass through)."""
+    out: dict[str, Any] = {}
+    for key, value in changes.items():
+        parts = str(key).split(".")
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{key}: {part} is a value, not a table")
+        if isinstance(value, Mapping):
+            node[parts[-1]] = merge(node.get(parts[-1], {}), nest(value))
+        else:
+            node[parts[-1]] = value
     return out
 
 
-# --------------------------------------------------------------------------- parsing
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` merged in, table by table (a value in ``over`` wins).
 
-
-#: Shortens long arrays in error messages.
-_SHORT = reprlib.Repr()
-_SHORT.maxlist = 8
-_SHORT.maxstring = 60
-
-
-def _bad(key: str, value: Any, why: str) -> ConfigError:
-    return ConfigError(f"{key} = {_SHORT.repr(_plain(value))}: {why}")
-
-
-def _unknown(key: str, what: str, known: list[str]) -> ConfigError:
-    name = key.rsplit(".", 1)[-1]
-    close = difflib.get_close_matches(name, known, n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
-    return ConfigError(f"{key}: unknown {what} (known: {', '.join(known) or 'none'}){hint}")
-
-
-def _coerce(key: str, value: Any, hint: Any) -> Any:
-    """``value`` converted to the field type ``hint``, or a ConfigError naming ``key`` and value."""
-    if isinstance(hint, types.UnionType):
-        why = []
-        for option in typing.get_args(hint):
-            try:
-                return _coerce(key, value, option)
-            except ConfigError as err:
-                why.append(str(err).split(": ", 1)[-1])
-        raise _bad(key, value, " or ".join(why))
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise _bad(key, value, "expected true or false")
-        return value
-    if hint is int:
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise _bad(key, value, "expected an integer")
-        return value
-    if hint is float:
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise _bad(key, value, "expected a number")
-        if not math.isfinite(value):
-            raise _bad(key, value, "expected a finite number")
-        return float(value)
-    if isinstance(hint, type) and issubclass(hint, enum.Enum):
-        if isinstance(value, hint):
-            return value
-        choices = [member.value for member in hint]
-        if value not in choices:
-            raise _bad(key, value, f"expected one of {', '.join(map(repr, choices))}")
-        return hint(value)
-    if typing.get_origin(hint) is tuple:
-        if not isinstance(value, list | tuple) or not value:
-            raise _bad(key, value, "expected a non-empty array")
-        item = typing.get_args(hint)[0]
-        return tuple(_coerce(f"{key}[{i}]", v, item) for i, v in enumerate(value))
-    raise TypeError(f"config field {key} has a type {hint!r} that the parser does not know")
-
-
-def _parse_fields(cls: type, table: Mapping[str, Any], prefix: str, skip=()) -> dict[str, Any]:
-    """Keyword arguments of ``cls`` read from ``table``: unknown keys, types, required keys.
-
-    Keys in ``skip`` are the caller's to read; missing optional keys are left
-    to the class defaults.
+    A variant table (``[muscle]``, ``[initial]``, ``[activation]``) whose
+    variant key changes is replaced, not merged: the old variant's keys do
+    not apply to the new one.
     """
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in skip}
-    for key in table:
-        if key not in fields and key not in skip:
-            raise _unknown(f"{prefix}.{key}", "key", list(fields) + list(skip))
-    values = {}
-    for name, f in fields.items():
-        if name in table:
-            values[name] = _coerce(f"{prefix}.{name}", table[name], hints[name])
-        elif f.default is dataclasses.MISSING:
-            raise ConfigError(f"{prefix}.{name}: required key is missing")
-    return values
+    out = copy.deepcopy(dict(base))
+    for key, value in over.items():
+        old = out.get(key)
+        if isinstance(value, Mapping) and isinstance(old, Mapping):
+            tag = VARIANTS.get(key, (None,))[0]
+            if tag is not None and tag in value and value[tag] != old.get(tag, value[tag]):
+                out[key] = copy.deepcopy(dict(value))
+            else:
+                out[key] = merge(old, value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
-def _table(key: str, value: Any) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise _bad(key, value, "expected a table")
-    return value
+def apply_profile(data: Mapping[str, Any], profile: str | None) -> dict[str, Any]:
+    """``data`` without its ``[profile.*]`` tables, with ``[profile.<profile>]`` merged in."""
+    data = dict(data)
+    profiles = data.pop("profile", {})
+    if not isinstance(profiles, Mapping):
+        raise ConfigError(f"profile = {_SHORT.repr(profiles)}: expected tables [profile.NAME]")
+    if profile is None:
+        return data
+    if profile not in profiles:
+        known = ", ".join(profiles) or "none"
+        raise ConfigError(f"profile {profile!r} is not in this configuration (profiles: {known})")
+    return merge(data, profiles[profile])
 
 
-def _parse_arm(table: Mapping[str, Any]) -> ArmConfig:
-    values = _parse_fields(ArmConfig, table, "arm")
-    if values.get("shape") is ArmShape.SQUARE:
-        for key in ArmConfig.WIDTH_KEYS:
-            if key in table:
-                raise _bad(f"arm.{key}", table[key], "does not apply to shape = 'square' (w = L/N)")
-            values[key] = None
-    return ArmConfig(**values)
-
-
-def _parse_variant(section: str, table: Mapping[str, Any]) -> Any:
-    tag, kinds = _VARIANTS[section]
-    default = next(iter(kinds))
-    kind = _coerce(f"{section}.{tag}", table.get(tag, default.value), type(default))
-    cls = kinds[kind]
-    rest = {key: value for key, value in table.items() if key != tag}
-    if cls is not HillMuscleConfig:
-        return cls(**_parse_fields(cls, rest, section))
-    values = _parse_fields(cls, rest, section, skip=("curves",))
-    curves = rest.get("curves", "placeholder")
-    if isinstance(curves, Mapping):
-        values["curves"] = TabulatedCurvesConfig(
-            **_parse_fields(TabulatedCurvesConfig, curves, "muscle.curves")
-        )
-    elif curves != "placeholder":
-        raise _bad("muscle.curves", curves, "expected 'placeholder' or a [muscle.curves] table")
-    return cls(**values)
-
-
-def parse_config(data: Mapping[str, Any]) -> SimulationConfig:
+def parse_config(data: Mapping[str, Any], *, profile: str | None = None) -> Config:
     """Check a configuration mapping (as read from TOML) and resolve its defaults.
 
-    Raises :class:`ConfigError` naming the dotted key and the value for an
-    unknown section or key, a value of the wrong type or a bad value.
+    ``profile``: merge ``[profile.<profile>]`` in first. Raises
+    :class:`ConfigError` naming the dotted key and the value for an unknown
+    section or key, a value of the wrong type or a bad value.
     """
-    data = _table("config", data)
-    for section in data:
-        if section not in SECTIONS:
-            raise _unknown(str(section), "section", list(SECTIONS))
-    parts = {}
-    for section in SECTIONS:
-        if section in data:
-            table = _table(section, data[section])
-            if section == "arm":
-                parts[section] = _parse_arm(table)
-            elif section == "simulation":
-                parts[section] = SimulationSettings(
-                    **_parse_fields(SimulationSettings, table, section)
-                )
-            else:
-                parts[section] = _parse_variant(section, table)
-    cfg = SimulationConfig(**parts)
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config = {_SHORT.repr(data)}: expected a table")
+    data = apply_profile(data, profile)
+    try:
+        cfg = Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_error_line(err.errors()[0], data)) from None
     _check_values(cfg)
     return cfg
 
 
-def load_config(path: str | os.PathLike[str]) -> SimulationConfig:
-    """Read and check a TOML configuration file (schema in the module docstring)."""
+def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A TOML file as a dict; :class:`ConfigError` naming the file when it cannot be read."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is allowed
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a configuration file") from None
     except OSError as err:
-        raise ConfigError(f"{path}: cannot read the configuration: {err.strerror or err}") from err
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+        raise ConfigError(f"{path}: cannot read the configuration: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text: {err.reason}") from None
     try:
-        return parse_config(data)
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from err
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
 
 
-# --------------------------------------------------------------------------- values and building
+def load_config(path: str | os.PathLike[str], *, profile: str | None = None,
+                base: Mapping[str, Any] | None = None) -> Config:
+    """Read and check a TOML configuration file (schema in the module docstring).
 
-
-#: Unit suffixes a builder may leave out when it names a parameter ("tabulated times ...").
-_UNIT_SUFFIX = re.compile(r"_(m|s|deg|m_s)$")
-
-
-def _named_in(message: str, names) -> list[tuple[int, str]]:
-    """(position, name) of each of ``names`` that ``message`` mentions as a whole word."""
-    found = []
-    for name in names:
-        match = re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", message)
-        if match:
-            found.append((match.start(), name))
-    return found
-
-
-@contextlib.contextmanager
-def _keyed(section: str, values: Mapping[str, Any], fallback: str | None = None) -> Iterator[None]:
-    """Re-raise a builder's ValueError as a ConfigError naming ``section.key`` and its value.
-
-    The key is the first of ``values`` that the builder's message names
-    (builders name their parameter; failing that, the name without its unit
-    suffix), else ``fallback``, else just the section.
+    ``profile``: apply ``[profile.<profile>]`` (from the file, or from
+    ``base``). ``base``: a configuration mapping the file is merged over
+    (a study's packaged defaults, :func:`packaged_config`).
     """
+    data = read_toml(path)
+    if base is not None:
+        data = merge(base, data)
     try:
-        yield
+        return parse_config(data, profile=profile)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
+#: The configurations shipped in the package (``octoarm/configs/*.toml``).
+PACKAGED_CONFIGS = ("reaching", "bending")
+
+
+def packaged_config_path(name: str) -> Path:
+    """Path of the packaged configuration ``name`` (``reaching``, ``bending``)."""
+    if name not in PACKAGED_CONFIGS:
+        raise ConfigError(f"no packaged configuration {name!r} (known: {', '.join(PACKAGED_CONFIGS)})")
+    return Path(str(resources.files("octoarm") / "configs" / f"{name}.toml"))
+
+
+def packaged_config(name: str) -> dict[str, Any]:
+    """The packaged configuration ``name`` as a mapping (profiles included)."""
+    return read_toml(packaged_config_path(name))
+
+
+def resolve_reference(ref: str, relative_to: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """A configuration named by ``ref``: a packaged name, or a TOML path (relative to a folder)."""
+    if ref in PACKAGED_CONFIGS:
+        return packaged_config(ref)
+    path = Path(ref)
+    if not path.is_absolute() and relative_to is not None:
+        path = Path(relative_to) / path
+    return read_toml(path)
+
+
+# --------------------------------------------------------------------------- building
+
+
+def _built(section: str, build):
+    """``build()``, a builder's ValueError re-raised as a ConfigError naming ``section``."""
+    try:
+        return build()
     except ConfigError:
         raise
     except (ValueError, RuntimeError) as err:
-        message = str(err)
-        found = _named_in(message, values)
-        if not found:
-            bare = {_UNIT_SUFFIX.sub("", name): name for name in values}
-            found = [(pos, bare[name]) for pos, name in _named_in(message, bare)]
-        key = min(found)[1] if found else fallback
-        if key is None:
-            raise ConfigError(f"{section}: {message}") from err
-        raise _bad(f"{section}.{key}", values[key], message) from err
+        raise ConfigError(f"{section}: {' '.join(str(err).split())}") from None
 
 
-def _check_sign(section: str, obj: Any) -> None:
-    for name in obj.POSITIVE:
-        if not getattr(obj, name) > 0:
-            raise _bad(f"{section}.{name}", getattr(obj, name), "must be > 0")
-    for name in obj.NONNEGATIVE:
-        if not getattr(obj, name) >= 0:
-            raise _bad(f"{section}.{name}", getattr(obj, name), "must be >= 0")
-
-
-def _check_values(cfg: SimulationConfig) -> None:
-    """Value checks: every builder except the posture's (see :func:`build_initial_state`) runs once."""
+def _check_values(cfg: Config) -> None:
+    """Value checks the schema cannot make: every builder except the posture's runs once."""
     params = build_params(cfg)
     build_schedule(cfg, params)
-    build_control(cfg, params)
-    output_times(cfg.simulation)
 
 
-def build_muscle_law(muscle: MuscleConfig) -> MuscleLaw:
+def _fields(table: _Table, *skip: str) -> dict[str, Any]:
+    return {k: getattr(table, k) for k in type(table).model_fields if k not in skip}
+
+
+def build_muscle_law(muscle: HillMuscleConfig | LinearMuscleConfig) -> MuscleLaw:
     """The :class:`~octoarm.model.muscle.MuscleLaw` of ``[muscle]``."""
-    _check_sign("muscle", muscle)
     if isinstance(muscle, LinearMuscleConfig):
-        return LinearMuscleLaw(**_plain_fields(muscle))
-    if muscle.curves is None:
+        return LinearMuscleLaw(**_fields(muscle, "law"))
+    if muscle.curves == "placeholder":
         curves = PlaceholderCurves()
     else:
-        with _keyed("muscle.curves", _plain_fields(muscle.curves)):
-            curves = TabulatedCurves.from_tables(**_plain_fields(muscle.curves))
-    return HillMuscleLaw(curves=curves, **_plain_fields(muscle))
+        curves = _built("muscle.curves",
+                        lambda: TabulatedCurves.from_tables(**_fields(muscle.curves)))
+    return HillMuscleLaw(curves=curves, **_fields(muscle, "law", "curves"))
 
 
-def build_params(cfg: SimulationConfig) -> ArmParams:
-    """The :class:`~octoarm.model.params.ArmParams` of ``[arm]`` and ``[muscle]``."""
+def build_params(cfg: Config) -> ArmParams:
+    """The :class:`~octoarm.model.params.ArmParams` of ``[arm]``, ``[muscle]`` and the static
+    force's definition of ``[probe]``."""
     arm = cfg.arm
     law = build_muscle_law(cfg.muscle)
-    physics = {name: getattr(arm, name) for name in _ARM if name != "muscle_law"}
-    with _keyed("arm", _plain_fields(arm)):
+    physics = {name: getattr(arm, name) for name in _ARM
+               if name not in ("muscle_law", "static_pressure_load")}
+    physics["static_pressure_load"] = cfg.probe.static_pressure_load
+
+    def build():
         if arm.shape is ArmShape.SQUARE:
             return square_arm(arm.n_segments, arm.length_m, muscle_law=law, **physics)
-        return tapered_arm(
-            arm.n_segments,
-            arm.length_m,
-            arm.width_base_m,
-            arm.width_tip_m,
-            muscle_law=law,
-            **physics,
-        )
+        return tapered_arm(arm.n_segments, arm.length_m, arm.width_base_m, arm.width_tip_m,
+                           muscle_law=law, **physics)
+
+    return _built("arm", build)
 
 
-def build_initial_state(cfg: SimulationConfig, params: ArmParams) -> ArmState:
+def build_initial_state(cfg: Config, params: ArmParams) -> ArmState:
     """The initial :class:`~octoarm.model.posture.ArmState` of ``[initial]``, at rest.
 
     The bent posture is checked here, against the arm's widths, and projected
@@ -617,54 +903,57 @@ def build_initial_state(cfg: SimulationConfig, params: ArmParams) -> ArmState:
     """
     if isinstance(cfg.initial, StraightPostureConfig):
         return straight_state(params)
-    with _keyed("initial", _plain_fields(cfg.initial)):
-        return bent_state(params, cfg.initial)
+    posture = BentPosture(**_fields(cfg.initial, "posture"))
+    try:
+        return bent_state(params, posture)
+    except ValueError as err:  # the posture names its field: BentPosture.radius_m = ...
+        message = " ".join(str(err).split())
+        raise ConfigError(message.replace("BentPosture.", "initial.", 1)
+                          if message.startswith("BentPosture.") else f"initial: {message}") from None
 
 
-def build_schedule(cfg: SimulationConfig, params: ArmParams) -> ActivationSchedule:
+def build_schedule(cfg: Config, params: ArmParams) -> ActivationSchedule:
     """The :class:`~octoarm.sim.schedules.ActivationSchedule` of ``[activation]``."""
     act = cfg.activation
-    values = _plain_fields(act)
-    with _keyed("activation", values, fallback="values"):
+    values = _fields(act, "kind")
+
+    def build():
         if isinstance(act, WaveActivationConfig):
             return TravellingWave.build(params, **values)
         if isinstance(act, BendActivationConfig):
             return DifferentialBend.build(params, **values)
         if isinstance(act, ConstantActivationConfig):
-            uniform = isinstance(act.values, float)
-            vector = np.full(n_muscles(params.n_segments), act.values) if uniform else act.values
+            vector = (np.full(n_muscles(params.n_segments), act.values)
+                      if isinstance(act.values, float) else act.values)
             return ConstantActivation.build(params, vector)
         return TabulatedActivation.build(params, act.times_s, act.values)
+
+    return _built("activation", build)
 
 
 def output_times(sim: SimulationSettings) -> np.ndarray:
     """Output times 0, output_dt_s, ..., duration_s (s) of ``[simulation]``."""
-    _check_sign("simulation", sim)
-    steps = sim.duration_s / sim.output_dt_s
-    n = round(steps)
-    if n < 1 or abs(steps - n) > GRID_RELATIVE_SLACK * steps:
-        raise _bad(
-            "simulation.output_dt_s",
-            sim.output_dt_s,
-            f"duration_s = {sim.duration_s!r} must be a whole number (>= 1) of output steps",
-        )
+    n = round(sim.duration_s / sim.output_dt_s)
     return np.linspace(0.0, sim.duration_s, n + 1)
 
 
-def build_control(cfg: SimulationConfig, params: ArmParams) -> StepControl:
-    """Step control of ``[simulation]``: rtol, and atol per state (positions m, velocities m/s)."""
+def build_control(cfg: Config, params: ArmParams) -> StepControl:
+    """Step control of ``[simulation]``: rtol, atol per state (positions m, velocities m/s),
+    and the step ceiling ``max_step_s``."""
     sim = cfg.simulation
-    _check_sign("simulation", sim)
-    if not sim.rtol < 1:
-        raise _bad("simulation.rtol", sim.rtol, "must be < 1")
     n = params.rest_positions.size
     atol = np.concatenate([np.full(n, sim.atol_position_m), np.full(n, sim.atol_velocity_m_s)])
-    return StepControl(rtol=sim.rtol, atol=jnp.asarray(atol))
+    return StepControl(rtol=sim.rtol, atol=atol, h_max=sim.max_step_s)
 
 
-def build_run(
-    cfg: SimulationConfig,
-) -> tuple[ArmParams, ArmState, ActivationSchedule, np.ndarray]:
+def build_probe(cfg: Config) -> ProbeSettings:
+    """The :class:`~octoarm.stiffness.probe.ProbeSettings` of ``[probe]`` (force, interval,
+    directions); the steps and force split go to the probed model."""
+    p = cfg.probe
+    return ProbeSettings(force_n=p.force_n, interval_s=p.interval_s, n_directions=p.n_directions)
+
+
+def build_run(cfg: Config) -> tuple[ArmParams, ArmState, ActivationSchedule, np.ndarray]:
     """Everything :func:`~octoarm.sim.simulate.simulate` needs: (params, state0, schedule, times_s).
 
     The step control of ``[simulation]`` comes from :func:`build_control`::
@@ -679,29 +968,47 @@ def build_run(
 
 
 __all__ = [
-    "ActivationKind",
+    "ALL_SECTIONS",
+    "PACKAGED_CONFIGS",
+    "SECTIONS",
     "ArmConfig",
     "ArmShape",
     "BendActivationConfig",
+    "BendingLevel",
+    "BendingStudyConfig",
+    "BentPostureConfig",
+    "Config",
     "ConfigError",
     "ConstantActivationConfig",
     "HillMuscleConfig",
+    "LinearLimitWhere",
     "LinearMuscleConfig",
-    "MuscleLawKind",
-    "PostureKind",
-    "SimulationConfig",
+    "ProbeConfig",
+    "ProbeIntervalStudyConfig",
+    "ReachingStudyConfig",
+    "RobustnessStudyConfig",
     "SimulationSettings",
     "StraightPostureConfig",
+    "StudyTables",
     "TabulatedActivationConfig",
     "TabulatedCurvesConfig",
+    "TheoryStudyConfig",
     "WaveActivationConfig",
+    "apply_profile",
     "build_control",
     "build_initial_state",
     "build_muscle_law",
     "build_params",
+    "build_probe",
     "build_run",
     "build_schedule",
     "load_config",
+    "merge",
+    "nest",
     "output_times",
+    "packaged_config",
+    "packaged_config_path",
     "parse_config",
+    "read_toml",
+    "resolve_reference",
 ]

@@ -96,6 +96,10 @@ class ProbeableModel(eqx.Module):
         return ref, ends
 
 
+#: Fixed Rodas4 steps per probe interval of :class:`OctopusArmModel` (0.125 ms at 2 ms).
+DEFAULT_PROBE_STEPS = 16
+
+
 class ForceSplit(enum.Enum):
     """How the probe force F_ext is applied to the two nodes of a boundary (STIFFNESS.md 2.3).
 
@@ -130,7 +134,7 @@ class OctopusArmModel(ProbeableModel):
     """
 
     params: ArmParams
-    probe_steps: int = eqx.field(static=True, default=16)
+    probe_steps: int = eqx.field(static=True, default=DEFAULT_PROBE_STEPS)
     force_split: ForceSplit = eqx.field(static=True, default=ForceSplit.EACH)
     shared_jacobian: bool = eqx.field(static=True, default=True)
 

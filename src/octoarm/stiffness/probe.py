@@ -3,7 +3,7 @@
 For each requested time t0 and site l:
 
 1. take the full state of the nominal run at t0;
-2. hold the activation at u(t0) and run the model for ``duration_s``
+2. hold the activation at u(t0) and run the model for ``interval_s``
    (dt_probe) unpushed, and 16 times pushed by a constant force of magnitude
    ``force_n`` (F_ext) at angles k pi/8 applied at the site;
 3. at the end of the interval, dx_k = x_per,k - x_unper of the site point and
@@ -28,12 +28,13 @@ import numpy as np
 from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
+from octoarm.runtime import require_x64
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
 from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
 from octoarm.stiffness.interface import ProbeableModel
 
 DEFAULT_FORCE_N = 0.01  # the paper's baseline F_ext (Section III, VI)
-DEFAULT_DURATION_S = 0.002  # dt_probe; see ProbeSettings
+DEFAULT_INTERVAL_S = 0.002  # the probe interval dt_probe; see ProbeSettings
 DEFAULT_DIRECTIONS = 16  # angles k pi / 8, the paper's
 
 
@@ -41,7 +42,7 @@ class ProbeSettings(eqx.Module):
     """Settings of the perturbation probes.
 
     * ``force_n``: F_ext, magnitude of the probe force (N), default 0.01 (the paper's);
-    * ``duration_s``: dt_probe, the probe interval (s). The paper does not
+    * ``interval_s``: dt_probe, the probe interval (s). The paper does not
       state it. Default 0.002 s: short against the 1 s motion (the wave
       front moves 0.5 mm) and against the ~0.1 s viscoelastic relaxation
       time of an active muscle (l_m / (v_max f_a'(0.8)), MODEL.md 4.2-4.3),
@@ -54,16 +55,16 @@ class ProbeSettings(eqx.Module):
     """
 
     force_n: float = DEFAULT_FORCE_N
-    duration_s: float = DEFAULT_DURATION_S
+    interval_s: float = DEFAULT_INTERVAL_S
     n_directions: int = eqx.field(static=True, default=DEFAULT_DIRECTIONS)
     chunk_size: int = eqx.field(static=True, default=512)
 
     def __check_init__(self):
-        f, d = self.force_n, self.duration_s
+        f, d = self.force_n, self.interval_s
         if isinstance(f, (int, float)) and not (math.isfinite(f) and f > 0):
             raise ValueError(f"probe force_n must be a finite number > 0, got {f!r}")
         if isinstance(d, (int, float)) and not (math.isfinite(d) and d > 0):
-            raise ValueError(f"probe duration_s must be a finite number > 0, got {d!r}")
+            raise ValueError(f"probe interval_s must be a finite number > 0, got {d!r}")
         if self.n_directions < 3:
             raise ValueError(f"probe n_directions must be >= 3, got {self.n_directions!r}")
         if self.chunk_size < 1:
@@ -150,6 +151,49 @@ def check_sites(model: ProbeableModel, sites) -> np.ndarray:
     return sites_np.astype(np.int64)
 
 
+def probe_runs(
+    model: ProbeableModel,
+    states,
+    activations,
+    sites,
+    settings: ProbeSettings = ProbeSettings(),
+    *,
+    progress: bool = True,
+) -> tuple[ProbeResult, np.ndarray]:
+    """:func:`probe` that keeps unstable runs: ``(result, finite)``.
+
+    ``finite`` (T, S) bool marks the (time, site) pairs whose unpushed and
+    pushed runs all stayed finite; the others hold non-finite values in
+    ``result``. Nothing is rerun: one batch for every site.
+    """
+    require_x64("probe")
+    sites_np = check_sites(model, sites)
+    n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
+    sites_j = jnp.asarray(sites_np)
+    forces = settings.force_n * probe_directions(settings.n_directions)
+    dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
+    per_time = sites_np.size * settings.n_directions
+    t_chunk = max(1, settings.chunk_size // per_time)
+    outs = []
+    with tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar:
+        for start in range(0, n_t, t_chunk):
+            idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
+            res = _probe_times(
+                model, _take(states, jnp.asarray(idx)), _take(activations, jnp.asarray(idx)),
+                sites_j, forces, dur,
+            )
+            m = min(t_chunk, n_t - start)
+            outs.append([np.asarray(r)[:m] for r in res])
+            bar.update(m * per_time)
+    dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
+    finite = (np.isfinite(dx).all(axis=(-1, -2)) & np.isfinite(dF).all(axis=(-1, -2, -3)))
+    result = ProbeResult(
+        jnp.asarray(dx), jnp.asarray(dF[..., 0, :]), jnp.asarray(dF), jnp.asarray(point0),
+        jnp.asarray(tangent0), forces,
+    )
+    return result, finite
+
+
 def probe(
     model: ProbeableModel,
     states,
@@ -166,39 +210,22 @@ def probe(
     activations u(t0)); ``sites`` an integer array (S,) of site indices.
     Each compiled call runs a chunk of times with all S x D pushed copies
     of each (``settings.chunk_size`` copies per call, at least one time).
+    Raises :class:`ProbeUnstable` when a run goes non-finite
+    (:func:`probe_runs` keeps them instead).
     """
     sites_np = check_sites(model, sites)
-    n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
-    sites_j = jnp.asarray(sites_np)
-    forces = settings.force_n * probe_directions(settings.n_directions)
-    dur = jnp.asarray(settings.duration_s, dtype=jnp.float64)
-    per_time = sites_np.size * settings.n_directions
-    t_chunk = max(1, settings.chunk_size // per_time)
-    outs = []
-    with tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar:
-        for start in range(0, n_t, t_chunk):
-            idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
-            res = _probe_times(
-                model, _take(states, jnp.asarray(idx)), _take(activations, jnp.asarray(idx)),
-                sites_j, forces, dur,
-            )
-            m = min(t_chunk, n_t - start)
-            outs.append([np.asarray(r)[:m] for r in res])
-            bar.update(m * per_time)
-    dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
+    result, _ = probe_runs(model, states, activations, sites_np, settings, progress=progress)
+    dx, dF = np.asarray(result.dx), np.asarray(result.dF_static_variants)
     bad = ~(np.isfinite(dx).all(axis=-1) & np.isfinite(dF).all(axis=(-1, -2)))
     if bad.any():
         ti, si, di = (int(v) for v in np.argwhere(bad)[0])
         raise ProbeUnstable(
             f"{int(bad.sum())} probe runs went unstable (non-finite), the first at time index "
             f"{ti}, site {int(sites_np[si])}, direction {di}; use more probe steps "
-            f"(OctopusArmModel.probe_steps) or a shorter or gentler probe",
+            f"([probe] steps, OctopusArmModel.probe_steps) or a shorter or gentler probe",
             time_index=ti, site=int(sites_np[si]),
         )
-    return ProbeResult(
-        jnp.asarray(dx), jnp.asarray(dF[..., 0, :]), jnp.asarray(dF), jnp.asarray(point0),
-        jnp.asarray(tangent0), forces,
-    )
+    return result
 
 
 def stiffness_field(result: ProbeResult, variant: int = 0) -> StiffnessField:
