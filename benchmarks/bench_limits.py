@@ -50,8 +50,11 @@ import jax
 import numpy as np
 
 import octoarm
-from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG, site_activation
-from octoarm.io.config import build_control, build_run, parse_config
+
+octoarm.enable_x64()
+octoarm.use_all_cpu_cores()  # as the command line does
+from octoarm.experiments.reaching import site_activation
+from octoarm.io.config import build_control, build_run, packaged_config, parse_config
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import simulate
 from octoarm.stiffness.interface import OctopusArmModel
@@ -98,7 +101,7 @@ def _limit_map_on_one_device(states, acts) -> dict:
 
 def _one_device_map(path: str) -> None:
     data = np.load(path)
-    params, _, _, _ = build_run(parse_config(REACHING_DEFAULT_CONFIG))
+    params, _, _, _ = build_run(parse_config(packaged_config("reaching")))
     model = OctopusArmModel(params)
     states = ArmState(jax.numpy.asarray(data["positions"]), jax.numpy.asarray(data["velocities"]))
     _, first, _, warm = _time_limit_map(model, states, jax.numpy.asarray(data["activations"]),
@@ -111,7 +114,7 @@ def main():
     load = os.getloadavg()
     print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores, load average {load[0]:.1f}")
-    cfg = parse_config(REACHING_DEFAULT_CONFIG)
+    cfg = parse_config(packaged_config("reaching"))
     params, state0, schedule, _ = build_run(cfg)
     times = np.round(0.015 * np.arange(N_TIMES), 12)
     t0 = time.perf_counter()

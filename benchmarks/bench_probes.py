@@ -28,8 +28,10 @@ import jax
 import numpy as np
 
 import octoarm
-from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
-from octoarm.io.config import build_control, build_run, parse_config
+
+octoarm.enable_x64()
+octoarm.use_all_cpu_cores()  # as the command line does
+from octoarm.io.config import build_control, build_run, packaged_config, parse_config
 from octoarm.model.posture import ArmState
 from octoarm.reference import numpy_arm
 from octoarm.sim.simulate import simulate
@@ -53,7 +55,7 @@ def numpy_probe(arm, pos, vel, act, site, settings):
     def run(force):
         ext = np.zeros_like(pos)
         ext[boundary, :, :] = force  # each node gets F_ext (ForceSplit.EACH)
-        res = numpy_arm.simulate(arm, pos, vel, act_fn, np.array([0.0, settings.duration_s]),
+        res = numpy_arm.simulate(arm, pos, vel, act_fn, np.array([0.0, settings.interval_s]),
                                  method="BDF", rtol=1e-9, atol=1e-13, external=ext)
         end_pos, end_vel = res["pos"][-1], res["vel"][-1]
         f = numpy_arm.forces(arm, end_pos, end_vel, act, ext)
@@ -76,7 +78,7 @@ def numpy_probe(arm, pos, vel, act, site, settings):
 def main():
     print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores")
-    cfg = parse_config(REACHING_DEFAULT_CONFIG)
+    cfg = parse_config(packaged_config("reaching"))
     params, state0, schedule, _ = build_run(cfg)
     times = np.round(0.015 * np.arange(N_TIMES), 12)
     t0 = time.perf_counter()

@@ -29,6 +29,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import octoarm
+
+octoarm.enable_x64()
+octoarm.use_all_cpu_cores()  # as the command line does
 from octoarm.model.params import tapered_arm
 from octoarm.model.posture import bent_state
 from octoarm.reference import numpy_arm

@@ -9,15 +9,13 @@ import pytest
 import xarray as xr
 
 from octoarm.experiments.bending import (
-    BENDING_DEFAULT_CONFIG,
-    ActivationLevel,
-    BendingSettings,
     bend_activations,
     bend_angle_deg,
     run_bending,
-    run_bending_study,
 )
-from octoarm.io.config import load_config, parse_config
+from octoarm.experiments.common import run_study
+from octoarm.experiments.registry import get_study
+from octoarm.io.config import BendingLevel, ConfigError, load_config
 from octoarm.model import geometry
 from octoarm.model.equilibrium import EquilibriumError, linear_stability, solve_equilibrium
 from octoarm.model.forces import acceleration
@@ -26,6 +24,15 @@ from octoarm.model.posture import ArmState, straight_state
 from octoarm.sim.simulate import simulate
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def BendingSettings(**changes):
+    """The packaged [study.bending] with ``changes`` (validated)."""
+    cfg = get_study("bending").default_config()
+    changes = {f"study.bending.{k}": (list(v) if isinstance(v, tuple) else
+                                      v.value if isinstance(v, BendingLevel) else v)
+               for k, v in changes.items()}
+    return cfg.replace(changes).study.bending
 
 
 def _arm(gravity=9.81):
@@ -38,27 +45,27 @@ def _settle(params, act, t=0.3):
     return tr.positions[-1]
 
 
-def test_default_bending_arm_is_configs_bending_toml():
-    shipped = load_config(ROOT / "configs" / "bending.toml").to_dict()
-    assert parse_config(BENDING_DEFAULT_CONFIG).to_dict()["arm"] == shipped["arm"]
+def test_default_bending_config_is_configs_bending_toml():
+    shipped = load_config(ROOT / "configs" / "bending.toml")
+    assert get_study("bending").default_config() == shipped
 
 
 def test_bend_activations_mean_fixed_and_weaker_fixed():
     params = _arm()
     n = params.n_segments
-    for level in ActivationLevel:
+    for level in BendingLevel:
         st = BendingSettings(level=level)
         for s in (-0.1, 0.0, 0.07):
             a = bend_activations(params, s, st)
             a_v, a_d = a[0], a[n]
             assert np.log(a_d / a_v) == pytest.approx(s, abs=1e-14)
             assert np.all(a[2 * n:] == 0.5)
-            if level is ActivationLevel.MEAN_FIXED:
+            if level is BendingLevel.MEAN_FIXED:
                 assert 0.5 * (a_d + a_v) == pytest.approx(0.3, abs=1e-14)
             else:
                 assert min(a_d, a_v) == pytest.approx(0.3, abs=1e-14)
     with pytest.raises(ValueError, match="out of reach"):
-        bend_activations(params, 2.0, BendingSettings(level=ActivationLevel.WEAKER_FIXED))
+        bend_activations(params, 2.0, BendingSettings(level=BendingLevel.WEAKER_FIXED))
 
 
 def test_equilibrium_is_at_rest_with_zero_acceleration_and_constant_area():
@@ -100,9 +107,9 @@ def test_newton_failure_is_reported():
 
 
 def test_settings_reject_bad_values():
-    with pytest.raises(ValueError, match="bend_angles_deg"):
+    with pytest.raises(ConfigError, match=r"study\.bending\.bend_angles_deg"):
         BendingSettings(bend_angles_deg=(10.0, 0.0))
-    with pytest.raises(ValueError, match="transverse"):
+    with pytest.raises(ConfigError, match=r"study\.bending\.transverse = 1\.5"):
         BendingSettings(transverse=1.5)
 
 
@@ -136,10 +143,12 @@ output_dt_s = 0.1
 def test_bending_study_end_to_end_and_reuse(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY)
-    st = BendingSettings(bend_angles_deg=(-10.0, 0.0, 10.0), settle_s=0.3, settle_output_dt_s=0.1,
-                         verify_s=0.02)
+    settings = {"study.bending.bend_angles_deg": [-10.0, 0.0, 10.0], "study.bending.settle_s": 0.3,
+                "study.bending.settle_output_dt_s": 0.1, "study.bending.verify_s": 0.02,
+                "study.bending.alternatives": False}
     out = tmp_path / "bend"
-    res = run_bending_study(out, config=load_config(cfg), settings=st, alternatives=False, progress=False)
+    study = get_study("bending")
+    res = run_study(study, out, config=cfg, overrides=settings, progress=False)
     assert not res.reused
     for name in ("bending.nc", "bending_summary.json", "fig4_bent_arms.png", "fig5_axes_vs_bend.png",
                  "fig6_size_shape_orientation_vs_bend.png"):
@@ -153,5 +162,5 @@ def test_bending_study_end_to_end_and_reuse(tmp_path):
     ds.close()
     summary = json.loads((out / "bending_summary.json").read_text())
     assert len(summary["comparisons"]) >= 5
-    again = run_bending_study(out, config=load_config(cfg), settings=st, alternatives=False, progress=False)
+    again = run_study(study, out, config=cfg, overrides=settings, progress=False)
     assert again.reused

@@ -9,7 +9,6 @@ shortest one is within its O(dt) error of the instantaneous limit (or of the C /
 asymptote); the 16-direction estimate equals the small-force one to O(F_ext^2).
 """
 
-import dataclasses
 import json
 import tomllib
 
@@ -20,13 +19,10 @@ import pytest
 import xarray as xr
 
 from octoarm.cli import main
-from octoarm.experiments.probe_interval import (
-    QUICK_SETTINGS,
-    ProbeIntervalSettings,
-    run_probe_interval_study,
-    site_indices,
-)
-from octoarm.io.config import build_run, parse_config
+from octoarm.experiments.common import run_study
+from octoarm.experiments.probe_interval import site_indices
+from octoarm.experiments.registry import get_study
+from octoarm.io.config import ConfigError, build_run, parse_config
 from octoarm.io.netcdf import write_dataset
 
 ARM = """
@@ -72,6 +68,10 @@ INSTANT_RTOL = 5e-2
 FINITE_RTOL = 1e-3
 
 
+#: The quick profile's [study.probe_interval] (what the tests run).
+QUICK_SETTINGS = get_study("probe_interval").default_config(quick=True).study.probe_interval
+
+
 def _reaching_dataset(path):
     """A reaching.nc holding the initial posture at the quick study's times, with the wave's
     activations there, and the configuration it came from."""
@@ -87,7 +87,11 @@ def _reaching_dataset(path):
     return path
 
 
-SETTINGS = dataclasses.replace(QUICK_SETTINGS, include_bent_arm=True)
+def _with_bent_arm(root) -> dict:
+    """Overrides: the quick settings plus the bent arm of BEND."""
+    (root / "bend.toml").write_text(BEND)
+    return {"study.probe_interval.include_bent_arm": True,
+            "study.probe_interval.bent_arm_config": str(root / "bend.toml")}
 
 
 @pytest.fixture(scope="module")
@@ -95,10 +99,9 @@ def study(tmp_path_factory):
     """The quick settings with the bent arm added, through the runner; the paths it used."""
     root = tmp_path_factory.mktemp("probe_interval")
     reaching = _reaching_dataset(root / "reaching.nc")
-    (root / "bend.toml").write_text(BEND)
     out = root / "out"
-    result = run_probe_interval_study(out, settings=SETTINGS, progress=False, reaching_dataset=reaching,
-                                      bending_config=parse_config(tomllib.loads(BEND)))
+    result = run_study(get_study("probe_interval"), out, quick=True, overrides=_with_bent_arm(root),
+                       progress=False, reaching_dataset=reaching)
     assert not result.reused and set(result.figures) == {"fig_probe_interval"}
     return root, out
 
@@ -108,7 +111,7 @@ def test_writes_every_output(study):
     for name in ("probe_interval.nc", "fig_probe_interval.png", "probe_interval_summary.json"):
         assert (out / name).stat().st_size > 0, name
     ds = xr.open_dataset(out / "probe_interval.nc", engine="h5netcdf")
-    n_cases = len(SETTINGS.reaching_times_s) + 1
+    n_cases = len(QUICK_SETTINGS.reaching_times_s) + 1
     assert ds.sizes["case"] == n_cases and ds.sizes["static_pressure_load"] == 2
     assert ds.sizes["probe_interval_s"] == len(QUICK_SETTINGS.intervals_s)
     np.testing.assert_array_equal(ds["site"].values, site_indices(3, QUICK_SETTINGS.site_fractions))
@@ -132,7 +135,7 @@ def test_cli_quick_writes_then_reuses(study):
     root, _ = study
     out = root / "cli"
     argv = ["probe-interval", "--quick", "-o", str(out), "--no-progress",
-            "--reaching-dataset", str(root / "reaching.nc"), "--bending-config", str(root / "bend.toml")]
+            "--reaching-dataset", str(root / "reaching.nc")]
     assert main(argv) == 0
     with xr.open_dataset(out / "probe_interval.nc", engine="h5netcdf") as ds:
         assert list(ds["case"].values) == ["reach_0.6s", "reach_1.5s"]
@@ -163,12 +166,14 @@ def test_bent_equilibrium_estimates_reach_both_limits(study):
 
 
 def test_bad_settings_raise():
-    with pytest.raises(ValueError, match="finite_intervals_s.*must be among"):
-        ProbeIntervalSettings(intervals_s=(1e-3, 2e-3), finite_intervals_s=(5e-3,))
-    with pytest.raises(ValueError, match="intervals_s must be positive.*-1"):
-        ProbeIntervalSettings(intervals_s=(-1.0, 2e-3))
-    with pytest.raises(ValueError, match="site_fractions.*1.5"):
-        ProbeIntervalSettings(site_fractions=(1.5,))
+    cfg = get_study("probe_interval").default_config()
+    key = "study.probe_interval"
+    with pytest.raises(ConfigError, match="finite_intervals_s.*must be among"):
+        cfg.replace({f"{key}.intervals_s": [1e-3, 2e-3], f"{key}.finite_intervals_s": [5e-3]})
+    with pytest.raises(ConfigError, match=r"intervals_s\[0\] = -1.0"):
+        cfg.replace({f"{key}.intervals_s": [-1.0, 2e-3]})
+    with pytest.raises(ConfigError, match=r"site_fractions\[0\] = 1.5"):
+        cfg.replace({f"{key}.site_fractions": [1.5]})
 
 
 def test_missing_reaching_dataset_is_one_line_error(tmp_path, capsys):

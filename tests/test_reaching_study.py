@@ -7,8 +7,8 @@ import numpy as np
 import xarray as xr
 
 from octoarm.cli import main
-from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
-from octoarm.io.config import load_config, parse_config
+from octoarm.experiments.registry import get_study
+from octoarm.io.config import load_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -34,8 +34,11 @@ output_dt_s = 0.1
 
 
 def test_default_reaching_config_is_configs_reaching_toml():
-    shipped = load_config(ROOT / "configs" / "reaching.toml").to_dict()
-    assert parse_config(REACHING_DEFAULT_CONFIG).to_dict() == shipped
+    # the packaged file is the study's default (configs/ is a link to the package data)
+    shipped = load_config(ROOT / "configs" / "reaching.toml")
+    assert get_study("reaching").default_config() == shipped
+    assert get_study("reaching").default_config(quick=True) == load_config(
+        ROOT / "configs" / "reaching.toml", profile="quick")
 
 
 def test_reaching_cli_writes_every_output(tmp_path):
@@ -67,7 +70,7 @@ def test_reaching_cli_rejects_bad_probe_force(tmp_path, capsys):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(TINY)
     code = main(["reaching", "--quick", "--config", str(cfg), "-o", str(tmp_path / "x"),
-                 "--force-n", "-1", "--no-progress"])
+                 "--probe-force-n", "-1", "--no-progress"])
     assert code == 2
     assert "force_n" in capsys.readouterr().err
     assert not (tmp_path / "x" / "reaching.nc").exists()

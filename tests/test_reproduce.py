@@ -11,15 +11,18 @@ import pytest
 import xarray as xr
 
 from octoarm.cli import main
-from octoarm.experiments.reproduce import QUICK_STUDIES, STUDY_NAMES
+from octoarm.experiments.registry import ENTRIES, STUDY_NAMES
 from octoarm.report.html import PAPER_FIGURES
 
+#: What --quick runs: the paper's four studies.
+QUICK_STUDIES = tuple(e.name for e in ENTRIES if e.in_quick)
 
-def study_quick(ds) -> bool:
-    """Whether the file was written by a --quick run (its stored study configuration says so)."""
+
+def without_exact_limit(ds) -> bool:
+    """Whether a robustness file skipped the exact limit (its stored configuration says so)."""
     from octoarm.io.netcdf import read_config
 
-    return bool(read_config(ds).get("study", {}).get("quick", False))
+    return read_config(ds)["study"]["robustness"]["linear"] == "none"
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +41,7 @@ def test_every_study_file_and_figure_is_written(quick_run):
         with xr.open_dataset(nc, engine="h5netcdf") as ds:
             assert "config_toml" in ds.attrs and "octoarm_version" in ds.attrs
             skip = set()
-            if name == "robustness" and study_quick(ds):
+            if name == "robustness" and without_exact_limit(ds):
                 skip = {v for v in ds.data_vars if "_linear" in v}  # --quick skips the exact limit
             for var in ds.data_vars:
                 if var not in skip and np.issubdtype(ds[var].dtype, np.floating):
@@ -71,11 +74,18 @@ def test_second_run_reuses_every_study(quick_run, capsys):
 
 def test_reaching_is_current_only_where_the_quick_run_wrote_it(quick_run, tmp_path):
     """What decides whether ``reproduce`` compiles the probe kernel in its second process first."""
-    from octoarm.experiments.reaching import reaching_is_current
+    from octoarm.experiments.common import StudyInputs, is_current, study_config
+    from octoarm.experiments.registry import get_study
 
-    assert reaching_is_current(quick_run, quick=True)
-    assert not reaching_is_current(quick_run, quick=False)  # a full run would recompute it
-    assert not reaching_is_current(tmp_path, quick=True)
+    study = get_study("reaching")
+
+    def current(folder, quick):
+        identity = study.identity(study_config(study, quick=quick), StudyInputs())
+        return is_current(folder / "reaching.nc", identity)
+
+    assert current(quick_run, True)
+    assert not current(quick_run, False)  # a full run would recompute it
+    assert not current(tmp_path, True)
 
 
 def test_probe_interval_study_joins_a_quick_run(quick_run, tmp_path, capsys):
@@ -117,9 +127,10 @@ def test_study_in_second_process_equals_in_process(quick_run, tmp_path):
 
     reach = quick_run / "reaching.nc"
     here, there = tmp_path / "here", tmp_path / "there"
-    local, _ = _run_timed("theory", here, True, True, False, reach)
+    local, _ = _run_timed("theory", here, None, True, True, False, reach)
     with second_process_pool() as pool:
-        remote, _ = pool.submit(_run_timed, "theory", there, True, True, False, reach).result()
+        remote, _ = pool.submit(_run_timed, "theory", there, None, True, True, False,
+                                reach).result()
     assert not remote.reused and remote.dataset_path.parent == there
     with xr.open_dataset(local.dataset_path, engine="h5netcdf") as a, \
             xr.open_dataset(remote.dataset_path, engine="h5netcdf") as b:

@@ -16,20 +16,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from octoarm.experiments.common import StudyOutput
-from octoarm.experiments.robustness import (
-    LinearLimit,
-    RobustnessSettings,
-    percent_change,
-    probe_sweep,
-    probe_tolerant,
-    run_robustness_study,
-)
-from octoarm.io.config import build_run, parse_config
+from octoarm.experiments.common import run_study
+from octoarm.experiments.registry import get_study
+from octoarm.io.config import ConfigError, build_run, parse_config
 from octoarm.io.netcdf import write_dataset
 from octoarm.model.posture import ArmState
 from octoarm.stiffness.interface import OctopusArmModel
-from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
+from octoarm.stiffness.probe import ProbeSettings, measure_stiffness, probe_runs
+from octoarm.stiffness.sweep import percent_change, probe_sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "spring_mass.py"
@@ -54,6 +48,12 @@ SPRING_CHANGE_PCT = 2e-2
 SAME_COMPUTATION_RTOL = 1e-10
 # One time's copies per compiled batch, as probe_sweep uses (the same compiled function).
 ONE_TIME_CHUNK = N * 16
+
+
+def _sweep(**changes) -> dict:
+    """``[study.robustness]`` overrides (dotted keys) for :func:`run_study`."""
+    return {f"study.robustness.{k}": (list(v) if isinstance(v, tuple) else v)
+            for k, v in changes.items()}
 
 
 def _load_example():
@@ -166,12 +166,13 @@ def test_spring_system_stiffness_does_not_change_with_force_and_unstable_sites_a
     assert not np.asarray(sweep.unstable)[..., 0].any()
     assert np.isnan(k[:, 2, 1]).all()
     np.testing.assert_allclose(k[:, :2, 1], expected, rtol=SPRING_CHANGE_PCT / 100)
-    # probe_tolerant alone: the failing site is flagged, the stable one kept
+    # probe_runs alone: the failing site is masked, the stable one kept, in one batch
     states = example.SpringState(state.positions[None], state.velocities[None])
-    result, bad = probe_tolerant(model, states, jnp.ones((1,)), np.array([0, 1]),
-                                 ProbeSettings(force_n=0.1, duration_s=0.05, chunk_size=2 * 16))
-    np.testing.assert_array_equal(bad, [False, True])
-    assert np.all(np.isfinite(np.asarray(result.dx)))
+    result, finite = probe_runs(model, states, jnp.ones((1,)), np.array([0, 1]),
+                                ProbeSettings(force_n=0.1, interval_s=0.05, chunk_size=2 * 16),
+                                progress=False)
+    np.testing.assert_array_equal(finite, [[True, False]])
+    assert np.all(np.isfinite(np.asarray(result.dx)[0, 0]))
 
 
 def test_bad_sweep_values_raise(small_arm):
@@ -180,10 +181,11 @@ def test_bad_sweep_values_raise(small_arm):
         probe_sweep(model, state, act, [0], [-0.01, 0.01], [0.002], progress=False)
     with pytest.raises(ValueError, match="intervals_s must be strictly increasing"):
         probe_sweep(model, state, act, [0], [0.01], [0.002, 0.001], progress=False)
-    with pytest.raises(ValueError, match="large_force_n = 0.1 is not in the sweep"):
-        RobustnessSettings(forces_n=(0.001, 0.01), interval_forces_n=None)
-    with pytest.raises(ValueError, match="interval_forces_n must include 0.1"):
-        RobustnessSettings(interval_forces_n=(0.001, 0.01))
+    cfg = get_study("robustness").default_config()
+    with pytest.raises(ConfigError, match=r"study\.robustness\.large_force_n = 0\.1: not in"):
+        cfg.replace(_sweep(forces_n=(0.001, 0.01), interval_forces_n="all"))
+    with pytest.raises(ConfigError, match=r"study\.robustness\.interval_forces_n = .*must include"):
+        cfg.replace(_sweep(interval_forces_n=(0.001, 0.01)))
     with pytest.raises(ValueError, match="pairs must have shape"):
         probe_sweep(model, state, act, [0], [0.01], [0.002], pairs=np.ones((2, 1)), progress=False)
 
@@ -195,13 +197,11 @@ def _tiny_reaching_dataset(path, small_arm) -> xr.Dataset:
 
     Carries what the robustness study reads from a reaching result: positions,
     velocities and activations over time, and the configuration with its
-    "study" table (as :func:`~octoarm.experiments.reaching.reaching_setup`
-    writes it). Simulating the reach would only add compile time here; the
+    probe settings (as the reaching study writes it). Simulating the reach would only add compile time here; the
     reaching study itself is tested in tests/test_reaching_study.py.
     """
     model, state, act = small_arm
-    config = {**parse_config(tomllib.loads(TINY)).to_dict(),
-              "study": {"name": "reaching", "quick": True, "probe_steps": model.probe_steps}}
+    config = parse_config(tomllib.loads(TINY)).to_dict()
     ds = xr.Dataset(
         {
             "positions": (("time", "boundary", "side", "component"),
@@ -217,23 +217,15 @@ def _tiny_reaching_dataset(path, small_arm) -> xr.Dataset:
     return xr.load_dataset(path, engine="h5netcdf")
 
 
-def test_robustness_study_end_to_end_on_a_tiny_reach(tmp_path, small_arm, monkeypatch):
-    import octoarm.experiments.reaching as reaching_module
-
+def test_robustness_study_end_to_end_on_a_tiny_reach(tmp_path, small_arm):
     out = tmp_path / "study"
     reaching = _tiny_reaching_dataset(out / "reaching.nc", small_arm)
-    calls = []
-
-    def fake_reaching_study(out_dir, **kwargs):  # the reaching study, already on disk
-        calls.append(kwargs)
-        return StudyOutput("reaching", pathlib.Path(out_dir) / "reaching.nc", {}, {}, ())
-
-    monkeypatch.setattr(reaching_module, "run_reaching_study", fake_reaching_study)
+    study = get_study("robustness")
     # every force at 2 ms, the Figure 13 pair only at 1 ms
-    settings = RobustnessSettings(forces_n=(0.001, 0.005, 0.01, 0.1), intervals_s=(0.001, 0.002),
-                                  interval_forces_n=(0.01, 0.1), steps_check_factor=0)
-    result = run_robustness_study(out, quick=True, progress=False, settings=settings)
-    assert calls == [{"quick": True, "progress": False, "figures": False}]
+    settings = _sweep(forces_n=(0.001, 0.005, 0.01, 0.1), intervals_s=(0.001, 0.002),
+                      interval_forces_n=(0.01, 0.1), steps_check_factor=0)
+    result = run_study(study, out, progress=False, overrides=settings,
+                       reaching_dataset=out / "reaching.nc")
     assert not result.reused
     for name in ("robustness.nc", "robustness_summary.json", "fig13_robustness.png",
                  "fig_robustness_sweep.png"):
@@ -269,14 +261,14 @@ def test_robustness_study_end_to_end_on_a_tiny_reach(tmp_path, small_arm, monkey
     assert {c["figure"] for c in summary["comparisons"]} >= {"Fig. 13", "Sec. VI"}
     # a second call with the same reaching result and sweep reuses the file
     mtime = (out / "robustness.nc").stat().st_mtime_ns
-    again = run_robustness_study(out, quick=True, progress=False, reaching_dataset=reaching,
-                                 settings=settings)
+    again = run_study(study, out, progress=False, reaching_dataset=reaching,
+                      overrides=settings)
     assert again.reused and (out / "robustness.nc").stat().st_mtime_ns == mtime
     # another sweep is another result; without the exact limit (as --quick) it is NaN, not 0
-    other = RobustnessSettings(forces_n=(0.01, 0.1), intervals_s=(0.002,), interval_forces_n=None,
-                               steps_check_factor=0, linear=LinearLimit.NONE)
-    result = run_robustness_study(out, progress=False, reaching_dataset=reaching, settings=other,
-                                  figures=False)
+    other = _sweep(forces_n=(0.01, 0.1), intervals_s=(0.002,), interval_forces_n="all",
+                   steps_check_factor=0, linear="none")
+    result = run_study(study, out, progress=False, reaching_dataset=reaching, overrides=other,
+                       figures=False)
     assert not result.reused and not result.summary["sweep"]["exact_limit_computed"]
     ds = xr.load_dataset(out / "robustness.nc", engine="h5netcdf")
     assert np.isnan(ds["tangential_stiffness_linear"].values).all()

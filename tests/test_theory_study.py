@@ -17,8 +17,9 @@ import xarray as xr
 from scipy.optimize import brentq
 
 from octoarm.cli import main
-from octoarm.experiments.common import reuse_or_compute
-from octoarm.experiments.theory import MODELS, run_theory_study
+from octoarm.experiments.common import reuse_or_compute, run_study
+from octoarm.experiments.registry import get_study
+from octoarm.experiments.theory import MODELS
 from octoarm.io.config import build_params, parse_config
 from octoarm.model.forces import force_breakdown
 from octoarm.model.layout import DORSAL, VENTRAL, n_muscles
@@ -387,16 +388,15 @@ def _synthetic_reaching(path):
         attrs={"static_pressure_load": "with_external",
                "static_pressure_load_alt": "configuration_only"},
     )
-    # written as the reaching study writes it (with its study entries and the code version)
-    reuse_or_compute(path, {**cfg.to_dict(), "study": {"name": "reaching", "synthetic": True}},
-                     lambda: ds)
+    # written as the reaching study writes it (its configuration and the code version)
+    reuse_or_compute(path, cfg.to_dict(), lambda: ds)
     return path, params, pos, act, sim[-1]
 
 
 def test_run_theory_study_end_to_end(tmp_path, capsys):
     reaching, params, pos, act, sim = _synthetic_reaching(tmp_path / "reaching_tiny.nc")
     out = tmp_path / "theory"
-    result = run_theory_study(out, reaching_dataset=reaching, progress=False)
+    result = run_study(get_study("theory"), out, reaching_dataset=reaching, progress=False)
     assert not result.reused
     for name in ("theory.nc", "fig11_theory_vs_simulation.png", "fig12_model_errors.png",
                  "theory_summary.json"):
@@ -433,7 +433,7 @@ def test_run_theory_study_end_to_end(tmp_path, capsys):
     assert summary["primary_static_pressure_load"] == "configuration_only"
     # the same reaching data again: theory.nc is reused, through the command line too
     mtime = (out / "theory.nc").stat().st_mtime_ns
-    assert run_theory_study(out, reaching_dataset=reaching, progress=False).reused
+    assert run_study(get_study("theory"), out, reaching_dataset=reaching, progress=False).reused
     assert main(["theory", "-o", str(out), "--reaching-dataset", str(reaching), "--no-progress"]) == 0
     assert "reused" in capsys.readouterr().out
     assert (out / "theory.nc").stat().st_mtime_ns == mtime

@@ -2,54 +2,57 @@
 
 Usage::
 
-    octoarm simulate CONFIG.toml -o OUT.nc [--force] [--no-progress]
+    octoarm simulate CONFIG.toml -o OUT.nc [--recompute] [--profile NAME] [--set KEY=VALUE]
     octoarm plot-arm OUT.nc -o DIR [--snapshots N] [--fps FPS] [--max-frames M]
+    octoarm reproduce -o DIR [--quick] [--studies NAMES] [--config FILE] [--workers 1|2]
+    octoarm STUDY -o DIR [--config FILE] [--quick] [--set KEY=VALUE] [--no-figures] ...
 
 ``simulate`` loads a configuration (:mod:`octoarm.io.config`), runs
 :func:`~octoarm.sim.simulate.simulate` with its progress bar, and writes the
 run (:mod:`octoarm.io.trajectory`) atomically as netCDF with the full
-resolved configuration and provenance (:func:`~octoarm.io.netcdf.write_dataset`).
-An existing OUT.nc written from the same resolved configuration is kept
-(DESIGN.md, "Results on disk") unless ``--force`` is given.
-
+resolved configuration and provenance. An existing OUT.nc written from the
+same resolved configuration is kept unless ``--recompute`` is given.
 ``plot-arm`` draws a written run: PNG snapshots and a GIF of the arm, each
-segment coloured by the mean activation of its four muscles (red high, green
-low; :mod:`octoarm.plot.arm`).
+segment coloured by the mean activation of its four muscles.
 
-Subcommands are registered in one place, :data:`COMMANDS`: each is a
-:class:`Command` with a name, a help line, a function adding its arguments
-and a function running it (returning the exit status). Expected failures
-(:data:`EXPECTED_ERRORS`: a bad configuration, an activation outside [0, 1],
-an unstable run, a missing input file) print one line to stderr and exit
-with status :data:`EXIT_ERROR`, having written nothing.
+One subcommand per study of the registry
+(:data:`octoarm.experiments.registry.ENTRIES`), all with the same options,
+each run by :func:`~octoarm.experiments.common.run_study`; ``reproduce`` runs
+them all and writes the report.
+
+This module imports no JAX until a command runs (``octoarm --help`` is
+fast); :func:`main` then sets what octoarm needs in JAX
+(:func:`octoarm.runtime.configure_process`: 64-bit floats, one CPU device per
+core, the compile cache). Expected failures (a bad configuration, an
+activation outside [0, 1], an unstable run, a missing or unreadable file)
+print one line to stderr and exit with status :data:`EXIT_ERROR`.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from octoarm import __version__
-from octoarm.experiments.common import holds_config
-from octoarm.io.config import ConfigError, build_control, build_run, load_config
-from octoarm.io.netcdf import read_dataset, write_dataset
-from octoarm.io.trajectory import (
-    activation_front,
-    dataset_segment_activation,
-    dataset_to_positions,
-    trajectory_to_dataset,
-)
-from octoarm.sim.schedules import ActivationError
-from octoarm.sim.simulate import SimulationUnstable, simulate
+from octoarm.experiments.registry import ENTRIES, STUDY_NAMES, StudyEntry
 
 EXIT_OK = 0
 #: Exit status of an expected failure (bad input, unstable run); argparse uses it too.
 EXIT_ERROR = 2
-#: Failures reported as one line on stderr rather than a traceback.
-EXPECTED_ERRORS = (ConfigError, ActivationError, SimulationUnstable, FileNotFoundError, ValueError)
+
+
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    """Failures reported as one line on stderr rather than a traceback."""
+    from octoarm.io.config import ConfigError
+    from octoarm.runtime import Float64Required
+    from octoarm.sim.schedules import ActivationError
+    from octoarm.sim.simulate import SimulationUnstable
+
+    return (ConfigError, ActivationError, SimulationUnstable, Float64Required, OSError, ValueError)
 
 
 @dataclass(frozen=True)
@@ -62,40 +65,62 @@ class Command:
     run: Callable[[argparse.Namespace], int]
 
 
+def _setting(text: str) -> tuple[str, object]:
+    """``--set KEY=VALUE``: a dotted key and a TOML value (a bare word is a string)."""
+    import tomllib
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. probe.force_n=0.1), got {text!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key.strip(), parsed
+
+
+def _add_set_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", dest="settings", action="append", type=_setting, default=[],
+                        metavar="KEY=VALUE",
+                        help="override one configuration key (dotted, TOML value), e.g. "
+                             "--set probe.force_n=0.1 --set study.reaching.probe_dt_s=0.1")
+
+
 # --------------------------------------------------------------------------- simulate
 
 
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", type=Path, help="configuration file (TOML)")
-    parser.add_argument("-o", "--output", type=Path, required=True, help="result file (.nc)")
-    parser.add_argument(
-        "--force", action="store_true", help="recompute even if OUTPUT holds this configuration"
-    )
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.nc",
+                        help="result file (.nc)")
+    parser.add_argument("--profile", default=None, metavar="NAME",
+                        help="apply the configuration's [profile.NAME] (e.g. quick)")
+    _add_set_argument(parser)
+    parser.add_argument("--recompute", action="store_true",
+                        help="recompute even if OUT.nc holds this configuration")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-_holds_config = holds_config
 
 
 def run_simulate(args: argparse.Namespace) -> int:
     """``octoarm simulate``: configuration -> simulation -> netCDF file."""
-    cfg = load_config(args.config)
+    from octoarm.experiments.common import holds_config
+    from octoarm.io.config import build_control, build_run, load_config, nest
+    from octoarm.io.netcdf import write_dataset
+    from octoarm.io.trajectory import activation_front, trajectory_to_dataset
+    from octoarm.sim.simulate import simulate
+
+    cfg = load_config(args.config, profile=args.profile)
+    if args.settings:
+        cfg = cfg.replace(nest(dict(args.settings)))
     config = cfg.to_dict()
-    if not args.force and _holds_config(args.output, config):
-        print(f"{args.output} already holds this configuration; --force recomputes it")
+    if not args.recompute and holds_config(args.output, config):
+        print(f"{args.output} already holds this configuration; --recompute recomputes it")
         return EXIT_OK
     params, state0, schedule, times = build_run(cfg)
-    traj = simulate(
-        params,
-        state0,
-        schedule,
-        times,
-        control=build_control(cfg, params),
-        progress=not args.no_progress,
-    )
-    ds = trajectory_to_dataset(
-        traj, params, config, front_arc_position=activation_front(schedule, times)
-    )
+    traj = simulate(params, state0, schedule, times, control=build_control(cfg, params),
+                    progress=not args.no_progress)
+    ds = trajectory_to_dataset(traj, params, config,
+                               front_arc_position=activation_front(schedule, times))
     write_dataset(ds, args.output, config)
     print(
         f"wrote {args.output}: {times.size} output times, {traj.n_accepted_steps} steps "
@@ -110,7 +135,8 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def _add_plot_arm_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("result", type=Path, help="result file written by 'octoarm simulate'")
-    parser.add_argument("-o", "--output", type=Path, required=True, help="folder for the images")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="folder for the images")
     parser.add_argument("--snapshots", type=int, default=6, help="number of PNG snapshots")
     parser.add_argument("--fps", type=int, default=20, help="GIF frames per second")
     parser.add_argument("--max-frames", type=int, default=120, help="most GIF frames")
@@ -119,26 +145,18 @@ def _add_plot_arm_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_plot_arm(args: argparse.Namespace) -> int:
     """``octoarm plot-arm``: PNG snapshots and a GIF of a simulated run."""
-    # Imported here: matplotlib is only needed by this subcommand.
+    from octoarm.io.netcdf import read_dataset
+    from octoarm.io.trajectory import dataset_segment_activation, dataset_to_positions
     from octoarm.plot.arm import animate_arm, plot_snapshots
 
     ds = read_dataset(args.result)
     times = ds["time"].values
     positions = dataset_to_positions(ds)
     activation = dataset_segment_activation(ds)
-    written = plot_snapshots(
-        times, positions, activation, args.output, n_snapshots=args.snapshots, prefix=args.prefix
-    )
-    written.append(
-        animate_arm(
-            times,
-            positions,
-            activation,
-            args.output / f"{args.prefix}.gif",
-            fps=args.fps,
-            max_frames=args.max_frames,
-        )
-    )
+    written = plot_snapshots(times, positions, activation, args.output,
+                             n_snapshots=args.snapshots, prefix=args.prefix)
+    written.append(animate_arm(times, positions, activation, args.output / f"{args.prefix}.gif",
+                               fps=args.fps, max_frames=args.max_frames))
     for path in written:
         print(f"wrote {path}")
     return EXIT_OK
@@ -147,95 +165,70 @@ def run_plot_arm(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- studies
 
 
-def _add_study_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    """The arguments every study command shares: -o DIR, --quick, --force, --no-progress."""
-    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    parser.add_argument("--quick", action="store_true", help="a coarse, fast version of the study")
-    parser.add_argument("--force", action="store_true",
-                        help=f"recompute even if DIR/{name}.nc is current")
-    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
-
-
-def _report_study(output) -> int:
-    """Print what a study runner wrote (a :class:`~octoarm.experiments.common.StudyOutput`)."""
-    state = "reused" if output.reused else "wrote"
-    names = ", ".join(p.name for p in output.figures.values())
-    print(f"{output.name}: {state} {output.dataset_path}; figures {names}; "
-          f"{output.name}_summary.json")
-    return EXIT_OK
-
-
-def _add_reaching_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=None,
-                        help="simulation configuration (TOML); default: configs/reaching.toml's content")
-    parser.add_argument("--force-n", type=float, default=None, help="probe force F_ext (N), default 0.01")
-    parser.add_argument("--probe-interval-s", type=float, default=None,
-                        help="probe interval dt_probe (s), default 0.002")
-    _add_study_arguments(parser, "reaching")
-
-
-def run_reaching(args: argparse.Namespace) -> int:
-    """``octoarm reaching``: the paper's Section IV-A study into DIR (netCDF, figures, summary)."""
-    from octoarm.experiments.reaching import run_reaching_study
-
-    cfg = load_config(args.config) if args.config is not None else None
-    return _report_study(run_reaching_study(
-        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-        config=cfg, force_n=args.force_n, probe_interval_s=args.probe_interval_s,
-    ))
-
-
-def _add_bending_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=None,
-                        help="arm configuration (TOML); default: configs/bending.toml's arm")
-    _add_study_arguments(parser, "bending")
-
-
-def run_bending(args: argparse.Namespace) -> int:
-    """``octoarm bending``: the paper's Section IV-B sweep into DIR (netCDF, Figures 4-6, summary)."""
-    from octoarm.experiments.bending import run_bending_study
-
-    cfg = load_config(args.config) if args.config is not None else None
-    return _report_study(run_bending_study(
-        args.output, quick=args.quick, force=args.force, progress=not args.no_progress, config=cfg))
-
-
-def _add_theory_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--reaching-dataset", type=Path, default=None,
-                        help="a reaching.nc to compare with; default: run (or reuse) the reaching "
-                        "study in DIR")
-    _add_study_arguments(parser, "theory")
-
-
-def run_theory(args: argparse.Namespace) -> int:
-    """``octoarm theory``: the paper's Section V-B comparison into DIR (netCDF, Figures 11-12, summary)."""
-    from octoarm.experiments.theory import run_theory_study
-
-    return _report_study(run_theory_study(
-        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-        reaching_dataset=args.reaching_dataset))
-
-
-def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+def _add_common_study_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder")
+    parser.add_argument("--config", type=Path, default=None, metavar="FILE",
+                        help="configuration (TOML) merged over the study's packaged one "
+                             "(configs/<name>.toml)")
     parser.add_argument("--quick", action="store_true",
-                        help="coarse, fast versions of the paper's four studies (reaching, bending, "
-                             "theory, robustness); the probe-interval study only with --studies")
-    parser.add_argument("--studies", type=_study_list, default=None, metavar="NAMES",
-                        help="comma-separated studies to run, or 'all' (default: all, or the "
-                             "paper's four with --quick)")
-    parser.add_argument("--force", action="store_true", help="recompute every study even if current")
+                        help="a coarse, fast version (the configuration's [profile.quick])")
+    parser.add_argument("--recompute", action="store_true",
+                        help="recompute even if the result in DIR is current")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    parser.add_argument("--workers", type=int, choices=(1, 2), default=2,
-                        help="2 (default): bending, theory and probe-interval run in a second "
-                             "process beside the other studies; 1: every study here, one after "
-                             "the other")
+
+
+def _study_arguments(entry: StudyEntry) -> Callable[[argparse.ArgumentParser], None]:
+    def add(parser: argparse.ArgumentParser) -> None:
+        _add_common_study_arguments(parser)
+        _add_set_argument(parser)
+        parser.add_argument("--probe-force-n", type=float, default=None, metavar="N",
+                            help="probe force F_ext (N); the same as --set probe.force_n=N")
+        parser.add_argument("--probe-interval-s", type=float, default=None, metavar="S",
+                            help="probe interval dt_probe (s); the same as --set probe.interval_s=S")
+        parser.add_argument("--no-figures", action="store_true", help="write no figures")
+        if entry.needs_reaching:
+            parser.add_argument("--reaching-dataset", type=Path, default=None, metavar="FILE",
+                                help="a reaching.nc to read; default: run (or reuse) the reaching "
+                                     "study in DIR")
+    return add
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, object]:
+    out = dict(args.settings)
+    if args.probe_force_n is not None:
+        out["probe.force_n"] = args.probe_force_n
+    if args.probe_interval_s is not None:
+        out["probe.interval_s"] = args.probe_interval_s
+    return out
+
+
+def _study_runner(entry: StudyEntry) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        from octoarm.experiments.common import run_study
+        from octoarm.experiments.registry import get_study
+
+        output = run_study(
+            get_study(entry.name), args.output, config=args.config, quick=args.quick,
+            overrides=_overrides(args), recompute=args.recompute, progress=not args.no_progress,
+            figures=not args.no_figures,
+            reaching_dataset=getattr(args, "reaching_dataset", None),
+        )
+        state = "reused" if output.reused else "wrote"
+        names = ", ".join(p.name for p in output.figures.values()) or "none"
+        print(f"{output.name}: {state} {output.dataset_path}; figures {names}; "
+              f"{output.name}_summary.json")
+        return EXIT_OK
+
+    run.__doc__ = f"``octoarm {entry.name.replace('_', '-')}``: {entry.title}."
+    return run
+
+
+# --------------------------------------------------------------------------- reproduce
 
 
 def _study_list(text: str) -> tuple[str, ...]:
-    """``--studies``: 'all' or comma-separated names among the reproduction's studies."""
-    from octoarm.experiments.reproduce import STUDY_NAMES
-
+    """``--studies``: 'all' or comma-separated names among the registry's studies."""
     names = STUDY_NAMES if text.strip() == "all" else tuple(
         n.strip().replace("-", "_") for n in text.split(",") if n.strip())
     unknown = [n for n in names if n not in STUDY_NAMES]
@@ -245,51 +238,25 @@ def _study_list(text: str) -> tuple[str, ...]:
     return tuple(n for n in STUDY_NAMES if n in names)
 
 
+def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_common_study_arguments(parser)
+    parser.add_argument("--studies", type=_study_list, default=None, metavar="NAMES",
+                        help="comma-separated studies to run, or 'all' (default: all, or the "
+                             "paper's four with --quick)")
+    parser.add_argument("--workers", type=int, choices=(1, 2), default=2,
+                        help="2 (default): bending, theory and probe-interval run in a second "
+                             "process beside the other studies; 1: every study here, one after "
+                             "the other")
+
+
 def run_reproduce(args: argparse.Namespace) -> int:
     """``octoarm reproduce``: every study of the paper into DIR, then DIR/report.html."""
     from octoarm.experiments.reproduce import reproduce
 
-    reproduce(args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-              studies=args.studies, workers=args.workers)
+    reproduce(args.output, quick=args.quick, recompute=args.recompute,
+              progress=not args.no_progress, studies=args.studies, workers=args.workers,
+              config=args.config)
     return EXIT_OK
-
-
-def _add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--reaching-dataset", type=Path, default=None,
-                        help="a reaching.nc whose last time is probed; default: run (or reuse) "
-                        "the reaching study in DIR")
-    _add_study_arguments(parser, "robustness")
-
-
-def run_robustness(args: argparse.Namespace) -> int:
-    """``octoarm robustness``: the paper's Section VI study into DIR (netCDF, Figure 13, summary)."""
-    from octoarm.experiments.robustness import run_robustness_study
-
-    return _report_study(run_robustness_study(
-        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-        reaching_dataset=args.reaching_dataset))
-
-
-def _add_probe_interval_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--reaching-dataset", type=Path, default=None,
-                        help="a reaching.nc whose states are probed; default: simulate the reach")
-    parser.add_argument("--reaching-config", type=Path, default=None,
-                        help="reach to simulate without --reaching-dataset (TOML); default: "
-                        "configs/reaching.toml's content")
-    parser.add_argument("--bending-config", type=Path, default=None,
-                        help="bent arm (TOML); default: configs/bending.toml's content")
-    _add_study_arguments(parser, "probe_interval")
-
-
-def run_probe_interval(args: argparse.Namespace) -> int:
-    """``octoarm probe-interval``: the estimate against dt_probe with its two limits, into DIR."""
-    from octoarm.experiments.probe_interval import run_probe_interval_study
-
-    return _report_study(run_probe_interval_study(
-        args.output, quick=args.quick, force=args.force, progress=not args.no_progress,
-        reaching_dataset=args.reaching_dataset,
-        reaching_config=None if args.reaching_config is None else load_config(args.reaching_config),
-        bending_config=None if args.bending_config is None else load_config(args.bending_config)))
 
 
 # --------------------------------------------------------------------------- registry and entry
@@ -297,95 +264,67 @@ def run_probe_interval(args: argparse.Namespace) -> int:
 
 #: Every subcommand, in the order ``octoarm --help`` lists them.
 COMMANDS: tuple[Command, ...] = (
-    Command(
-        "reproduce",
-        "every study of the paper (reaching, bending, theory, robustness, probe interval) and report.html",
-        _add_reproduce_arguments,
-        run_reproduce,
-    ),
-    Command(
-        "simulate",
-        "simulate one configuration and write the run as netCDF",
-        _add_simulate_arguments,
-        run_simulate,
-    ),
-    Command(
-        "plot-arm",
-        "draw a simulated run: PNG snapshots and a GIF coloured by activation",
-        _add_plot_arm_arguments,
-        run_plot_arm,
-    ),
-    Command(
-        "reaching",
-        "the paper's reaching study: stiffness ellipses at every site and time (Figs. 1-3)",
-        _add_reaching_arguments,
-        run_reaching,
-    ),
-    Command(
-        "bending",
-        "the paper's bending sweep: steady bends from -63 to +63 deg, ellipses at every site (Figs. 4-6)",
-        _add_bending_arguments,
-        run_bending,
-    ),
-    Command(
-        "theory",
-        "the paper's analytic models against the simulated stiffness at the end of reaching (Figs. 11-12)",
-        _add_theory_arguments,
-        run_theory,
-    ),
-    Command(
-        "robustness",
-        "the paper's robustness check: tangential stiffness at 0.1 N vs 0.01 N per segment, and "
-        "force and probe-interval sweeps (Fig. 13)",
-        _add_robustness_arguments,
-        run_robustness,
-    ),
-    Command(
-        "probe-interval",
-        "the stiffness estimate against the probe interval, with its instantaneous and relaxed "
-        "limits (issue 5)",
-        _add_probe_interval_arguments,
-        run_probe_interval,
-    ),
+    Command("reproduce", "every study of the paper (reaching, bending, theory, robustness, probe "
+            "interval) and report.html", _add_reproduce_arguments, run_reproduce),
+    Command("simulate", "simulate one configuration and write the run as netCDF",
+            _add_simulate_arguments, run_simulate),
+    Command("plot-arm", "draw a simulated run: PNG snapshots and a GIF coloured by activation",
+            _add_plot_arm_arguments, run_plot_arm),
+    *(Command(e.name.replace("_", "-"), e.title, _study_arguments(e), _study_runner(e))
+      for e in ENTRIES),
 )
 
-
-#: Where compiled kernels are kept between runs (JAX persistent compilation cache).
-DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "octoarm" / "jax"
-#: Kernels that compile faster than this (s) are not kept: the per-shape NumPy-like helpers.
-#: ``reproduce``'s second process loads what the first wrote (the probe, the fits, the ellipses).
-COMPILE_CACHE_MIN_S = 0.3
-
-
-def enable_compile_cache(folder: str) -> None:
-    """Keep compiled kernels in ``folder`` so a later run skips compilation ('none': off)."""
-    if folder.lower() == "none":
-        return
-    import jax
-
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
+EPILOG = """examples:
+  octoarm reproduce --quick -o out/quick        the paper's four studies, coarse, and report.html
+  octoarm reaching -o out --set probe.interval_s=0.001
+  octoarm simulate configs/reaching.toml -o out/reach.nc
+"""
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with one subparser per entry of :data:`COMMANDS`."""
     parser = argparse.ArgumentParser(
-        prog="octoarm", description="Simulate a 2D octopus arm and analyse its stiffness."
-    )
+        prog="octoarm", description="Simulate a 2D octopus arm and analyse its stiffness.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"octoarm {__version__}")
-    parser.add_argument(
-        "--compile-cache",
-        default=str(DEFAULT_COMPILE_CACHE),
-        help="folder for JAX's persistent compilation cache, reused by later runs "
-        f"('none' disables; default {DEFAULT_COMPILE_CACHE})",
-    )
+    cache_help = ("folder for JAX's persistent compilation cache, reused by later runs ('none' "
+                  "disables; default: the user cache folder's octoarm/jax)")
+    parser.add_argument("--compile-cache", default=None, metavar="DIR", help=cache_help)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log more (debug level)")
     subparsers = parser.add_subparsers(dest="command_name", required=True, metavar="COMMAND")
     for command in COMMANDS:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(sub)
+        sub.add_argument("--compile-cache", default=argparse.SUPPRESS, metavar="DIR",
+                         help=cache_help)
         sub.set_defaults(command=command)
     return parser
+
+
+class _CurrentStdout(logging.StreamHandler):
+    """Log lines to whatever ``sys.stdout`` is when they are written (a redirected one too)."""
+
+    def __init__(self):
+        super().__init__(sys.stdout)
+
+    @property
+    def stream(self):
+        return sys.stdout
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+def _configure_logging(verbose: bool) -> None:
+    """The library's log lines (``octoarm.*``), as plain lines on standard output."""
+    logger = logging.getLogger("octoarm")
+    if not any(isinstance(h, _CurrentStdout) for h in logger.handlers):
+        handler = _CurrentStdout()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        logger.addHandler(handler)
+    logger.propagate = False
+    logger.setLevel(logging.DEBUG if verbose else logging.INFO)
 
 
 def _one_line(error: BaseException) -> str:
@@ -395,12 +334,18 @@ def _one_line(error: BaseException) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status."""
     args = build_parser().parse_args(argv)
-    enable_compile_cache(args.compile_cache)
+    _configure_logging(args.verbose)
     try:
+        from octoarm.runtime import configure_process, default_compile_cache
+
+        cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
+        configure_process(cache)
         return args.command.run(args)
-    except EXPECTED_ERRORS as error:
-        print(f"octoarm {args.command.name}: error: {_one_line(error)}", file=sys.stderr)
-        return EXIT_ERROR
+    except Exception as error:
+        if isinstance(error, _expected_errors()):
+            print(f"octoarm {args.command_name}: error: {_one_line(error)}", file=sys.stderr)
+            return EXIT_ERROR
+        raise
 
 
 if __name__ == "__main__":

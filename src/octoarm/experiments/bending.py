@@ -8,16 +8,16 @@ summarised against the paper.
 
 **Activation ratio and level.** The paper sets the bend by the ratio
 a_D / a_V and gives neither the level nor how it changes across the sweep
-(a gap, filled by the named parameter ``BendingSettings.level``). One
+(a gap, filled by the key ``[study.bending] level``). One
 signed number ``s = ln(a_D / a_V)`` sets both longitudinal activations with
-``a_ref = BendingSettings.longitudinal_reference`` (0.3 [REC]):
+``a_ref = [study.bending] longitudinal_reference`` (0.3 [REC]):
 
-* ``ActivationLevel.MEAN_FIXED`` (default): the mean longitudinal
+* ``level = "mean_fixed"`` (default): the mean longitudinal
   activation stays a_ref, ``a_D = 2 a_ref r / (1 + r)``,
   ``a_V = 2 a_ref / (1 + r)`` with ``r = e^s``: activation is shifted from
   one side to the other, so the sweep changes the bend and not the overall
   activation level;
-* ``ActivationLevel.WEAKER_FIXED``: the weaker side stays at a_ref and the
+* ``level = "weaker_fixed"``: the weaker side stays at a_ref and the
   stronger one rises, ``a_D = a_ref e^max(s, 0)``, ``a_V = a_ref e^max(-s, 0)``,
   so the mean activation grows with the bend.
 
@@ -46,8 +46,6 @@ last segment, theta_N - theta_1 (deg), dorsal positive.
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import math
 from pathlib import Path
 
@@ -57,9 +55,23 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
+from octoarm.experiments.common import (
+    AbstractStudy,
+    Comparison,
+    StudyInputs,
+    pct,
+    reuse_or_compute,
+)
 from octoarm.experiments.reaching import ALT_VARIABLES, probed_dataset
-from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
+from octoarm.experiments.registry import entry as registry_entry
+from octoarm.io.config import (
+    BendingLevel,
+    BendingStudyConfig,
+    Config,
+    build_control,
+    build_probe,
+    build_run,
+)
 from octoarm.io.trajectory import segment_activation
 from octoarm.model.equilibrium import linear_stability, solve_equilibrium
 from octoarm.model.params import ArmParams
@@ -67,8 +79,9 @@ from octoarm.model.posture import ArmState
 from octoarm.sim.schedules import DifferentialBend
 from octoarm.sim.simulate import advance, simulate
 from octoarm.stiffness.bendpoint import segment_orientations
-from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.interface import DEFAULT_PROBE_STEPS, ForceSplit, OctopusArmModel
 from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
+from octoarm.stiffness.sites import interior_sites
 
 #: What the paper reports for the bending sweep (Section IV-B; STIFFNESS.md 4b).
 PAPER_BENDING = {
@@ -78,78 +91,16 @@ PAPER_BENDING = {
     "max_angle_deg": 63.0,
 }
 
-#: The bending study's default configuration (configs/bending.toml's arm; a test checks it).
-BENDING_DEFAULT_CONFIG: dict = {
-    "arm": {"shape": "square", "n_segments": 20, "length_m": 0.24},
-    "initial": {"posture": "straight"},
-    "activation": {"kind": "bend", "dorsal": 0.33, "ventral": 0.3, "transverse": 0.5},
-    "simulation": {"duration_s": 1.0, "output_dt_s": 0.001},
-}
-
-
-class ActivationLevel(enum.Enum):
-    """How the longitudinal activation level changes across the sweep (see the module doc)."""
-
-    MEAN_FIXED = "mean_fixed"
-    WEAKER_FIXED = "weaker_fixed"
-
-
-@dataclasses.dataclass(frozen=True)
-class BendingSettings:
-    """Settings of the bending sweep.
-
-    ``bend_angles_deg``: the target steady bend angles (deg), default 15
-    angles from -63 to +63. ``longitudinal_reference``: a_ref (1), the mean
-    or the weaker side's longitudinal activation as ``level`` says. ``transverse``: a_T (1).
-    ``settle_s``: simulated time (s) from the straight arm that brings the
-    first angle near its equilibrium and, when ``simulate_approach``, the
-    sampled approach of every angle. ``verify_s`` (s) and ``speed_tol_m_s``
-    (m/s): the steady-state check. ``angle_tol_deg``: how closely the found
-    steady angle matches its target. ``probe``/``probe_steps``: as in the
-    reaching study.
-    """
-
-    bend_angles_deg: tuple[float, ...] = tuple(float(a) for a in np.linspace(-63.0, 63.0, 15))
-    longitudinal_reference: float = 0.3
-    level: ActivationLevel = ActivationLevel.MEAN_FIXED
-    transverse: float = 0.5
-    settle_s: float = 1.0
-    settle_output_dt_s: float = 0.05
-    simulate_approach: bool = True
-    verify_s: float = 0.1
-    speed_tol_m_s: float = 1e-6
-    angle_tol_deg: float = 1e-3
-    probe: ProbeSettings = ProbeSettings()  # noqa: RUF009 (immutable)
-    probe_steps: int = 16
-
-    def __post_init__(self):
-        a = np.asarray(self.bend_angles_deg, dtype=np.float64)
-        if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
-            raise ValueError(f"bend_angles_deg must be finite and strictly increasing, got {a}")
-        if np.any(np.abs(a) >= 180):
-            raise ValueError(f"bend_angles_deg must lie in (-180, 180) deg, got {a}")
-        for name in ("longitudinal_reference", "transverse"):
-            v = getattr(self, name)
-            if not 0.0 < v <= 1.0:
-                raise ValueError(f"{name} must be an activation in (0, 1], got {v}")
-        for name in ("settle_s", "settle_output_dt_s", "verify_s", "speed_tol_m_s", "angle_tol_deg"):
-            v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
-                raise ValueError(f"{name} must be positive and finite, got {v}")
-        if self.probe_steps < 1:
-            raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
-
-
 def bend_angle_deg(positions) -> np.ndarray:
     """Bend angle (deg) of MODEL.md 9.2: theta_N - theta_1, for positions (..., N+1, 2, 2) in m."""
     th = np.asarray(segment_orientations(jnp.asarray(positions)))
     return np.rad2deg(th[..., -1] - th[..., 0])
 
 
-def bend_activations(params: ArmParams, log_ratio: float, settings: BendingSettings) -> np.ndarray:
+def bend_activations(params: ArmParams, log_ratio: float, settings: BendingStudyConfig) -> np.ndarray:
     """The (3N+1,) activations for log activation ratio ``s = ln(a_D / a_V)`` (see the module doc)."""
     a_ref = settings.longitudinal_reference
-    if settings.level is ActivationLevel.MEAN_FIXED:
+    if settings.level is BendingLevel.MEAN_FIXED:
         r = math.exp(log_ratio)
         dorsal, ventral = 2 * a_ref * r / (1 + r), 2 * a_ref / (1 + r)
     else:
@@ -198,7 +149,7 @@ def _find_ratio(params, settings, target_deg, s0, f0, eq0, slope):
     )
 
 
-def steady_states(params: ArmParams, state0: ArmState, settings: BendingSettings, control,
+def steady_states(params: ArmParams, state0: ArmState, settings: BendingStudyConfig, control,
                   *, progress: bool = True):
     """Log ratios and steady-state positions for every target angle (see the module doc).
 
@@ -258,13 +209,17 @@ def _approach(params, state0, acts, settings, control):
     return ts, angles, np.asarray(status)
 
 
-def run_bending(params: ArmParams, state0: ArmState, settings: BendingSettings = BendingSettings(),
-                *, control=None, progress: bool = True) -> xr.Dataset:
+def run_bending(params: ArmParams, state0: ArmState, settings: BendingStudyConfig,
+                probe: ProbeSettings = ProbeSettings(), *, probe_steps: int = DEFAULT_PROBE_STEPS,
+                force_split: ForceSplit = ForceSplit.EACH, control=None,
+                progress: bool = True) -> xr.Dataset:
     """Find the steady state of every target angle, probe every site there, and return the Dataset.
 
-    ``control``: the simulations' step control (default rtol 1e-6). The
-    Dataset has dimensions ``bend_angle`` (deg, the steady angles found) and
-    ``site`` and the reaching study's stiffness variables (and ``*_alt``).
+    ``settings``: ``[study.bending]``; ``probe``, ``probe_steps``,
+    ``force_split``: the probes (``[probe]``). ``control``: the simulations'
+    step control (default rtol 1e-6). The Dataset has dimensions
+    ``bend_angle`` (deg, the steady angles found) and ``site`` and the
+    reaching study's stiffness variables (and ``*_alt``).
     """
     from octoarm.sim.simulate import default_control
 
@@ -275,11 +230,11 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingSettings =
     max_speed = _verify(params, positions, acts, settings, control)
     stability = np.asarray([linear_stability(params, p, a) for p, a in zip(positions, acts)])
 
-    model = OctopusArmModel(params, probe_steps=settings.probe_steps)
+    model = OctopusArmModel(params, probe_steps=probe_steps, force_split=force_split)
     sites = np.arange(model.n_sites)
     states = ArmState(jnp.asarray(positions), jnp.zeros_like(jnp.asarray(positions)))
-    field = measure_stiffness(model, states, jnp.asarray(acts), sites, settings.probe, progress=progress)
-    ds = probed_dataset(params, model, field, angles, sites, settings.probe, settings.probe_steps,
+    field = measure_stiffness(model, states, jnp.asarray(acts), sites, probe, progress=progress)
+    ds = probed_dataset(params, model, field, angles, sites, probe, probe_steps,
                         dim="bend_angle", alt_names=(*ALT_VARIABLES, "eig_major", "eig_minor"))
     ds["bend_angle"].attrs.update(units="deg", long_name="steady bend angle theta_N - theta_1")
     ds["target_bend_angle"] = ("bend_angle", np.asarray(settings.bend_angles_deg), {"units": "deg"})
@@ -315,15 +270,7 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingSettings =
 # --------------------------------------------------------------------------- summary
 
 
-def interior_sites(n_sites: int) -> np.ndarray:
-    """Sites away from both ends: without the two nearest the clamped base and the two at the tip.
-
-    An arm of fewer than 5 sites has no such interior; then every site.
-    """
-    return np.arange(2, n_sites - 2) if n_sites >= 5 else np.arange(n_sites)
-
-
-def along_arm_variation_pct(values: np.ndarray, sites: np.ndarray) -> np.ndarray:
+def along_arm_variationpct(values: np.ndarray, sites: np.ndarray) -> np.ndarray:
     """Coefficient of variation (%) over ``sites`` of ``values`` (angle, site): 100 std / |mean|."""
     v = np.asarray(values)[:, sites]
     return 100.0 * np.std(v, axis=1) / np.abs(np.mean(v, axis=1))
@@ -375,13 +322,13 @@ def bending_summary(ds: xr.Dataset) -> dict:
         dori = np.abs(ds["delta_orientation" + suffix].values)
         return {
             "variation_along_arm_pct": {
-                f"{name}_{where}": [float(v) for v in along_arm_variation_pct(ds[name + suffix].values, sites)]
+                f"{name}_{where}": [float(v) for v in along_arm_variationpct(ds[name + suffix].values, sites)]
                 for name in ("eig_major", "eig_minor") for where, sites in (("interior", interior),
                                                                             ("all", every))
             },
             "max_variation_along_arm_interior_pct": float(max(
-                np.max(along_arm_variation_pct(ds["eig_major" + suffix].values, interior)),
-                np.max(along_arm_variation_pct(ds["eig_minor" + suffix].values, interior)))),
+                np.max(along_arm_variationpct(ds["eig_major" + suffix].values, interior)),
+                np.max(along_arm_variationpct(ds["eig_minor" + suffix].values, interior)))),
             "trend": _trends(ds, interior, suffix),
             "max_orientation_error_interior_deg": float(np.max(dori[below][:, interior])),
             "max_orientation_error_all_deg": float(np.max(dori[below])),
@@ -407,10 +354,6 @@ def bending_summary(ds: xr.Dataset) -> dict:
             float(v) for v in app[:, -1] - angles]
         out["steady_state"]["approach_time_s"] = float(ds["settle_time"].values[-1])
     return out
-
-
-def _pct(v):
-    return "n/a" if v is None else f"{v:+.2f} %"
 
 
 def bending_comparisons(summary: dict, alternatives: dict | None = None) -> tuple[Comparison, ...]:
@@ -441,7 +384,7 @@ def bending_comparisons(summary: dict, alternatives: dict | None = None) -> tupl
     rows.append(Comparison(
         "Fig. 6", f"ellipse area change from {pos.get('from_angle_deg', 0):.0f} to "
         f"{pos.get('to_angle_deg', 63):.0f} deg (median over interior sites, %)",
-        "-25 %", _pct(area), area, ok,
+        "-25 %", pct(area), area, ok,
         "" if ok else ("same sign (the ellipse shrinks) but about ten times smaller. Bending lengthens "
         "one side and shortens the other by about w theta / N per segment, so the change of the "
         "longitudinal stiffness with the bend is set by the curvature of the active force-length "
@@ -449,19 +392,19 @@ def bending_comparisons(summary: dict, alternatives: dict | None = None) -> tupl
         "curves of MODEL.md 4.5); this is the most plausible cause and is not tested here. The "
         "activation level across the sweep and the probe interval, also unstated, were tried"
         if (area or 0) < 0 else "the area does not fall as the paper's does")
-        + alt_text(lambda s: _pct(s["default"]["trend"].get("positive", {}).get("size_change_pct"))),
+        + alt_text(lambda s: pct(s["default"]["trend"].get("positive", {}).get("size_change_pct"))),
     ))
     shp = pos.get("shape_change_pct")
     rows.append(Comparison(
         "Fig. 6", "ellipse shape (major/minor) change from 0 to 63 deg (%)", "rounder (shape falls)",
-        _pct(shp), shp, None if shp is None else shp < 0,
+        pct(shp), shp, None if shp is None else shp < 0,
         "" if (shp or 0) < 0 else "the ellipse does not grow rounder",
     ))
     tan, per = pos.get("tangential_stiffness_change_pct"), pos.get("perpendicular_stiffness_change_pct")
     ok = tan is not None and per is not None and tan < 0 and per > 0
     rows.append(Comparison(
         "Fig. 5", "tangential / perpendicular stiffness change from 0 to 63 deg (%)",
-        "tangential falls, perpendicular rises", f"{_pct(tan)} / {_pct(per)}", None, ok,
+        "tangential falls, perpendicular rises", f"{pct(tan)} / {pct(per)}", None, ok,
         "" if ok else "the trend differs from the paper's",
     ))
     ori = d["max_orientation_error_interior_deg"]
@@ -479,111 +422,82 @@ def bending_comparisons(summary: dict, alternatives: dict | None = None) -> tupl
     return tuple(rows)
 
 
-# --------------------------------------------------------------------------- the study runner
+# --------------------------------------------------------------------------- the study
 
 
-#: --quick: these steady angles (deg), no approach simulation and no alternatives.
-BENDING_QUICK_ANGLES_DEG = (-63.0, -31.5, 0.0, 31.5, 63.0)
-#: The alternatives the default run also sweeps (at these angles), to explain differences.
-BENDING_ALTERNATIVE_ANGLES_DEG = (0.0, 31.5, 63.0)
-
-
-def bending_alternatives(base: BendingSettings) -> dict:
-    """The named alternative model choices swept by the default run: name -> (arm overrides, settings).
+def bending_alternatives(cfg: Config) -> dict[str, Config]:
+    """The named alternative model choices swept beside the default: name -> configuration.
 
     Each is the one model or method choice that most plausibly moves the
     numbers the paper reports: gravity (MODEL.md 12.17: the plane is
     vertical, so the horizontal arm sags), the activation level across the
-    sweep (not given by the paper), and the probe interval (not given).
+    sweep (not given by the paper), and the probe interval (not given). Each
+    is swept at ``alternative_angles_deg`` without the approach simulation.
     """
-    angles = BENDING_ALTERNATIVE_ANGLES_DEG
-    common = {"bend_angles_deg": angles, "simulate_approach": False}
+    common = {"study.bending.bend_angles_deg": list(cfg.study.bending.alternative_angles_deg),
+              "study.bending.simulate_approach": False}
     return {
-        "no gravity (arm.gravity = 0)": ({"gravity": 0.0}, dataclasses.replace(base, **common)),
-        "weaker side fixed (level = weaker_fixed)": (
-            {}, dataclasses.replace(base, level=ActivationLevel.WEAKER_FIXED, **common)),
-        "probe interval 0.5 ms": (
-            {}, dataclasses.replace(base, probe=ProbeSettings(duration_s=5e-4), **common)),
+        "no gravity (arm.gravity = 0)": cfg.replace({**common, "arm.gravity": 0.0}),
+        "weaker side fixed (level = weaker_fixed)": cfg.replace(
+            {**common, "study.bending.level": BendingLevel.WEAKER_FIXED.value}),
+        "probe interval 0.5 ms": cfg.replace({**common, "probe.interval_s": 5e-4}),
     }
 
 
-def run_bending_study(
-    out_dir,
-    *,
-    quick: bool = False,
-    force: bool = False,
-    progress: bool = True,
-    config: SimulationConfig | None = None,
-    settings: BendingSettings | None = None,
-    alternatives: bool | None = None,
-) -> StudyOutput:
-    """The bending study into ``out_dir``: bending.nc, Figures 4-6 and the summary.
-
-    ``config``: the arm (default :data:`BENDING_DEFAULT_CONFIG`; its
-    activation and duration are not used: the sweep sets them).
-    ``quick``: the angles :data:`BENDING_QUICK_ANGLES_DEG`, no approach
-    simulation. ``alternatives`` (default: not ``quick``) also sweeps the
-    alternative model choices of :func:`bending_alternatives` into
-    ``bending_alternatives.nc``. A current file is reused unless ``force``.
-    """
-    from octoarm.plot import bending as bplot
-
-    out = Path(out_dir)
-    cfg = config if config is not None else parse_config(BENDING_DEFAULT_CONFIG)
-    if settings is None:
-        settings = BendingSettings(
-            bend_angles_deg=BENDING_QUICK_ANGLES_DEG, simulate_approach=False
-        ) if quick else BendingSettings()
-    alternatives = (not quick) if alternatives is None else alternatives
-
-    def study_config(c, s):
-        return {**c.to_dict(), "study": {"name": "bending", "quick": bool(quick),
-                                         "settings": _settings_dict(s)}}
-
-    def compute_for(c, s):
-        def compute():
-            params, state0, _, _ = build_run(c)
-            return run_bending(params, state0, s, control=build_control(c, params), progress=progress)
-        return compute
-
-    ds, reused = reuse_or_compute(out / "bending.nc", study_config(cfg, settings),
-                                  compute_for(cfg, settings), force=force)
-    summary = bending_summary(ds)
-    alt_summaries = {}
-    if alternatives:
-        alt_sets = bending_alternatives(settings)
-        alt_ds = {}
-        for name, (arm_over, s) in alt_sets.items():
-            d = cfg.to_dict()
-            c = parse_config({**d, "arm": {**d["arm"], **arm_over}})
-            path = out / "bending_alternatives" / f"{_slug(name)}.nc"
-            alt_ds[name], _ = reuse_or_compute(path, study_config(c, s), compute_for(c, s), force=force)
-            alt_summaries[name] = bending_summary(alt_ds[name])
-        summary["alternatives"] = alt_summaries
-    comparisons = bending_comparisons(summary, alt_summaries)
-    write_summary(out, "bending", summary, comparisons)
-    figs = {
-        "fig4": bplot.figure4(ds, out / "fig4_bent_arms.png"),
-        "fig5": bplot.figure5(ds, out / "fig5_axes_vs_bend.png"),
-        "fig6": bplot.figure6(ds, out / "fig6_size_shape_orientation_vs_bend.png"),
-    }
-    return StudyOutput("bending", out / "bending.nc", figs, summary, comparisons, reused)
+def _compute(cfg: Config, progress: bool) -> xr.Dataset:
+    params, state0, _, _ = build_run(cfg)
+    return run_bending(params, state0, cfg.study.bending, build_probe(cfg),
+                       probe_steps=cfg.probe.steps, force_split=cfg.probe.force_split,
+                       control=build_control(cfg, params), progress=progress)
 
 
 def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in name.split("(")[0].strip().lower()).strip("_")
 
 
-def _settings_dict(s: BendingSettings) -> dict:
-    d = {}
-    for f in dataclasses.fields(s):
-        v = getattr(s, f.name)
-        if isinstance(v, ProbeSettings):
-            v = {"force_n": float(v.force_n), "duration_s": float(v.duration_s),
-                 "n_directions": int(v.n_directions)}
-        elif isinstance(v, enum.Enum):
-            v = v.value
-        elif isinstance(v, tuple):
-            v = [float(x) for x in v]
-        d[f.name] = v
-    return d
+class BendingStudy(AbstractStudy):
+    """Section IV-B: steady bends from -63 to +63 deg, ellipses at every site (Figs. 4-6).
+
+    The arm and probes come from the configuration; its activation and
+    duration are not used (the sweep sets them). With ``alternatives`` the
+    alternative model choices of :func:`bending_alternatives` are swept too,
+    into ``bending_alternatives/*.nc``, and summarised beside the default.
+    """
+
+    entry = registry_entry("bending")
+
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict:
+        return cfg.to_dict(study=self.name)
+
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        return _compute(cfg, progress)
+
+    def supplement(self, cfg: Config, inputs: StudyInputs, out: Path, *, recompute: bool,
+                   progress: bool) -> dict:
+        if not cfg.study.bending.alternatives:
+            return {}
+        summaries = {}
+        for name, alt in bending_alternatives(cfg).items():
+            path = out / "bending_alternatives" / f"{_slug(name)}.nc"
+            ds, _ = reuse_or_compute(path, self.identity(alt, inputs),
+                                     lambda alt=alt: _compute(alt, progress), recompute=recompute)
+            summaries[name] = bending_summary(ds)
+        return {"alternatives": summaries}
+
+    def summarise(self, ds: xr.Dataset, extra) -> dict:
+        summary = bending_summary(ds)
+        if extra.get("alternatives"):
+            summary["alternatives"] = extra["alternatives"]
+        return summary
+
+    def comparisons(self, summary) -> tuple[Comparison, ...]:
+        return bending_comparisons(summary, summary.get("alternatives"))
+
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
+        from octoarm.plot import bending as bplot
+
+        return {
+            "fig4": bplot.figure4(ds, out / "fig4_bent_arms.png"),
+            "fig5": bplot.figure5(ds, out / "fig5_axes_vs_bend.png"),
+            "fig6": bplot.figure6(ds, out / "fig6_size_shape_orientation_vs_bend.png"),
+        }

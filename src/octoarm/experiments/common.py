@@ -1,11 +1,17 @@
-"""What every study returns, and how a study reuses a result already on disk.
+"""One shape for every study, and one runner that reuses, writes and summarises it.
 
-Each study (reaching, bending, theory, robustness, probe-interval) has a
-runner ``run_<name>_study(out_dir, *, quick=False, force=False,
-progress=True, ...) -> StudyOutput`` that computes (or reuses) its netCDF
-file, draws its figures and writes its summary JSON into ``out_dir``. The
-command line (``octoarm <name>``) and ``octoarm reproduce`` both call the
-runners, so a study run either way gives the same files.
+A study of the paper (reaching, bending, theory, robustness, probe-interval)
+is an :class:`AbstractStudy`: a name, the packaged configuration its
+defaults come from (``configs/<config_name>.toml``, table
+``[study.<name>]``), what its result is keyed on (:meth:`~AbstractStudy.identity`),
+the computation of its dataset, its summary, its rows of the
+paper-against-octoarm table and its figures. :func:`run_study` does the rest
+for all of them: it resolves the configuration (packaged defaults, the user's
+file, the ``quick`` profile, overrides), brings the reaching dataset a study
+needs, reuses a current result or computes and writes it atomically, writes
+``<name>_summary.json`` and draws the figures. The registry of studies is
+:data:`octoarm.experiments.registry.STUDIES`; the command line and
+``octoarm reproduce`` both go through :func:`run_study`.
 
 :class:`Comparison` is one row of the paper-against-octoarm table of the
 report: what the paper reports, what octoarm measures, and the explanation
@@ -14,17 +20,35 @@ where they differ.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
+import hashlib
 import json
 import math
-from collections.abc import Callable, Mapping
+import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+import equinox as eqx
 import xarray as xr
 
 from octoarm.io.atomic import write_text_atomic
+from octoarm.io.config import (
+    Config,
+    ConfigError,
+    apply_profile,
+    merge,
+    nest,
+    packaged_config,
+    parse_config,
+    read_toml,
+)
+from octoarm.experiments.registry import StudyEntry
 from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+
+#: The name of the profile ``quick`` selects in a configuration (``[profile.quick]``).
+QUICK_PROFILE = "quick"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +90,7 @@ class StudyOutput:
     "fig5") -> PNG path. ``summary``: the JSON-able summary (also written as
     ``<name>_summary.json``). ``comparisons``: rows for the report's table.
     ``reused``: True when the netCDF file was already current and was read
-    back instead of recomputed.
+    back instead of recomputed. ``config``: the resolved configuration.
     """
 
     name: str
@@ -75,6 +99,125 @@ class StudyOutput:
     summary: Mapping[str, Any]
     comparisons: tuple[Comparison, ...]
     reused: bool = False
+    config: Config | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyInputs:
+    """What a study reads besides its configuration: the reaching study's dataset, if it needs it."""
+
+    reaching: xr.Dataset | None = None
+
+
+class AbstractStudy(eqx.Module):
+    """Strategy: one of the paper's studies (see the module docstring). Subclasses are final.
+
+    Its name, title and flags come from its registry entry (``entry``,
+    :class:`~octoarm.experiments.registry.StudyEntry`): ``name`` (the command
+    and file name), ``config_name`` (the packaged configuration holding its
+    defaults), ``needs_reaching`` (it reads the reaching study's dataset),
+    ``in_quick`` (part of ``reproduce --quick``), ``second_process`` (runs in
+    ``reproduce``'s second process).
+    """
+
+    entry: ClassVar[StudyEntry]
+
+    @property
+    def name(self) -> str:
+        return self.entry.name
+
+    @property
+    def title(self) -> str:
+        return self.entry.title
+
+    @property
+    def config_name(self) -> str:
+        return self.entry.config_name
+
+    @property
+    def needs_reaching(self) -> bool:
+        return self.entry.needs_reaching
+
+    @property
+    def in_quick(self) -> bool:
+        return self.entry.in_quick
+
+    @property
+    def second_process(self) -> bool:
+        return self.entry.second_process
+
+    @abc.abstractmethod
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict[str, Any]:
+        """The JSON-able configuration the result is keyed on (and stored with)."""
+
+    @abc.abstractmethod
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        """The study's dataset."""
+
+    @abc.abstractmethod
+    def summarise(self, ds: xr.Dataset, extra: Mapping[str, Any]) -> dict[str, Any]:
+        """The JSON-able summary of a dataset (``extra``: what :meth:`supplement` returned)."""
+
+    @abc.abstractmethod
+    def comparisons(self, summary: Mapping[str, Any]) -> tuple[Comparison, ...]:
+        """The study's rows of the paper-against-octoarm table."""
+
+    @abc.abstractmethod
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
+        """Draw the study's figures into ``out``; figure key -> PNG (or GIF) path."""
+
+    def nonfinite_variables(self, ds: xr.Dataset) -> list[str]:
+        """Variables of a computed dataset allowed to hold NaN (default: none)."""
+        return []
+
+    def supplement(self, cfg: Config, inputs: StudyInputs, out: Path, *, recompute: bool,
+                   progress: bool) -> dict[str, Any]:
+        """Further results the summary needs, computed or reused beside the dataset (default none)."""
+        return {}
+
+    @property
+    def file_name(self) -> str:
+        """The study's netCDF file name."""
+        return f"{self.name}.nc"
+
+    def default_config(self, *, quick: bool = False) -> Config:
+        """The study's packaged configuration (with its ``quick`` profile if asked)."""
+        return parse_config(packaged_config(self.config_name),
+                            profile=QUICK_PROFILE if quick else None)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+ConfigLike = Config | Mapping[str, Any] | str | os.PathLike[str] | None
+
+
+def study_config(study: AbstractStudy, config: ConfigLike = None, *, quick: bool = False,
+                 overrides: Mapping[str, Any] | None = None) -> Config:
+    """The resolved configuration of ``study``.
+
+    The study's packaged configuration, with ``config`` merged over it (a
+    TOML path or a mapping; a :class:`Config` is taken as already
+    resolved), then (``quick``) its ``[profile.quick]``, then ``overrides``
+    (dotted keys, e.g. ``{"probe.force_n": 0.1}``).
+    """
+    packaged = packaged_config(study.config_name)
+    where = f"{config}: " if isinstance(config, (str, os.PathLike)) else ""
+    user = read_toml(config) if where else None  # its own errors name the file
+    try:
+        if isinstance(config, Config):
+            data = config.to_dict()
+            if quick:  # the packaged quick profile, over the given configuration
+                data = merge(data, packaged.get("profile", {}).get(QUICK_PROFILE, {}))
+        else:
+            merged = merge(packaged, user if user is not None else dict(config or {}))
+            data = apply_profile(merged, QUICK_PROFILE if quick else None)
+        return parse_config(merge(data, nest(overrides or {})))
+    except ConfigError as err:
+        raise ConfigError(f"{where}{err}") from None
+
+
+# --------------------------------------------------------------------------- reuse
 
 
 def code_version() -> str:
@@ -83,8 +226,6 @@ def code_version() -> str:
     Stored with every study result, so a result is reused only by the code
     that computed it.
     """
-    import hashlib
-
     import octoarm
 
     root = Path(octoarm.__file__).resolve().parent
@@ -102,37 +243,34 @@ def holds_config(path: Path, config: Mapping[str, Any]) -> bool:
         return False
     try:
         with xr.open_dataset(path, engine="h5netcdf") as ds:
-            return read_config(ds) == dict(config)
-    except (OSError, ValueError):
+            return read_config(ds) == json.loads(json.dumps(dict(config)))
+    except (OSError, ValueError, KeyError):
         return False
-
-
-def reuse_or_compute(
-    path: Path,
-    config: Mapping[str, Any],
-    compute: Callable[[], xr.Dataset],
-    *,
-    force: bool = False,
-) -> tuple[xr.Dataset, bool]:
-    """The dataset at ``path`` if it was written from ``config``, else ``compute()`` written there.
-
-    Returns ``(dataset, reused)``. ``config`` must be JSON-able and include
-    everything the result depends on (the model configuration and the study
-    settings, and ``quick``); :func:`code_version` is added to it, so a
-    change of the code recomputes. The write is atomic, so an interrupted
-    run leaves either the old file or none, never a half-written one.
-    """
-    path = Path(path)
-    if not force and is_current(path, config):
-        return read_dataset(path), True
-    ds = compute()
-    write_dataset(ds, path, {**dict(config), "code_version": code_version()})
-    return read_dataset(path), False
 
 
 def is_current(path: Path, config: Mapping[str, Any]) -> bool:
     """Whether :func:`reuse_or_compute` would reuse ``path`` for ``config`` (same code version too)."""
     return holds_config(path, {**dict(config), "code_version": code_version()})
+
+
+def reuse_or_compute(path: Path, config: Mapping[str, Any], compute, *, recompute: bool = False,
+                     allow_nonfinite=None) -> tuple[xr.Dataset, bool]:
+    """The dataset at ``path`` if it was written from ``config``, else ``compute()`` written there.
+
+    Returns ``(dataset, reused)``. ``config`` must be JSON-able and include
+    everything the result depends on; :func:`code_version` is added to it,
+    so a change of the code recomputes. ``allow_nonfinite(ds)``: the
+    variables of the computed dataset allowed to hold NaN. The write is
+    atomic, so an interrupted run leaves either the old file or none.
+    """
+    path = Path(path)
+    if not recompute and is_current(path, config):
+        return read_dataset(path), True
+    ds = compute()
+    allowed = allow_nonfinite(ds) if allow_nonfinite is not None else ()
+    write_dataset(ds, path, {**dict(config), "code_version": code_version()},
+                  allow_nonfinite=allowed)
+    return read_dataset(path), False
 
 
 def write_summary(out_dir: Path, name: str, summary: Mapping[str, Any],
@@ -151,3 +289,107 @@ def finite_json(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def load_reaching_dataset(source: xr.Dataset | str | os.PathLike[str]) -> xr.Dataset:
+    """A reaching study's dataset from a Dataset or the path of its ``reaching.nc``."""
+    if isinstance(source, xr.Dataset):
+        return source
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"reaching dataset {path} does not exist")
+        return read_dataset(path)
+    raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
+                     f"{type(source).__name__}")
+
+
+def check_reaching_dataset(ds: xr.Dataset, variables=("positions", "velocities", "activations"),
+                           attributes=("config_toml",)) -> None:
+    """Raise ValueError naming what a reaching dataset lacks (variables, attributes, times)."""
+    missing = [v for v in variables if v not in ds]
+    if missing:
+        raise ValueError(f"the reaching dataset lacks the variable(s) {missing}: write it with "
+                         "'octoarm reaching'")
+    for key in attributes:
+        if key not in ds.attrs:
+            raise ValueError(f"the reaching dataset lacks the attribute {key!r}")
+    if ds.sizes.get("time", 0) < 1:
+        raise ValueError("the reaching dataset has no time")
+
+
+def reaching_config_of(ds: xr.Dataset) -> Config:
+    """The configuration a reaching dataset was written from (its ``config_toml``), resolved."""
+    stored = read_config(ds)
+    config = stored.get("config", stored)
+    missing = [s for s in ("arm", "activation") if s not in config]
+    if missing:
+        raise ValueError(f"the reaching dataset carries no configuration (missing {missing})")
+    return parse_config({k: v for k, v in config.items() if k not in ("code_version",)})
+
+
+# --------------------------------------------------------------------------- the runner
+
+
+def run_study(
+    study: AbstractStudy,
+    out_dir: str | os.PathLike[str],
+    *,
+    config: ConfigLike = None,
+    quick: bool = False,
+    overrides: Mapping[str, Any] | None = None,
+    reaching_dataset: xr.Dataset | str | os.PathLike[str] | None = None,
+    recompute: bool = False,
+    progress: bool = True,
+    figures: bool = True,
+) -> StudyOutput:
+    """Run (or reuse) ``study`` into ``out_dir``: its netCDF file, summary JSON and figures.
+
+    ``config``, ``quick``, ``overrides``: see :func:`study_config`.
+    ``reaching_dataset``: for a study that needs the reaching study's
+    dataset, a Dataset or a path; None runs (or reuses) the reaching study
+    into ``out_dir`` with the same configuration (its figures not drawn).
+    ``recompute``: recompute even if the file is current (the reaching study
+    this call runs is reused as usual). ``figures=False`` skips the figures.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = study_config(study, config, quick=quick, overrides=overrides)
+    inputs = StudyInputs()
+    if study.needs_reaching:
+        if reaching_dataset is None:
+            from octoarm.experiments.registry import get_study
+
+            reaching = run_study(get_study("reaching"), out, config=cfg, progress=progress,
+                                 figures=False)
+            reaching_dataset = reaching.dataset_path
+        inputs = StudyInputs(reaching=load_reaching_dataset(reaching_dataset))
+    identity = study.identity(cfg, inputs)
+    path = out / study.file_name
+    ds, reused = reuse_or_compute(path, identity,
+                                  lambda: study.compute(cfg, inputs, progress=progress),
+                                  recompute=recompute, allow_nonfinite=study.nonfinite_variables)
+    extra = study.supplement(cfg, inputs, out, recompute=recompute, progress=progress)
+    summary = study.summarise(ds, extra)
+    comparisons = study.comparisons(summary)
+    write_summary(out, study.name, summary, comparisons)
+    figs = study.figures(ds, out) if figures else {}
+    return StudyOutput(study.name, path, figs, summary, comparisons, reused, cfg)
+
+
+# --------------------------------------------------------------------------- text helpers
+
+
+def fmt(value, unit: str = "", digits: int = 3) -> str:
+    """``value`` to ``digits`` significant digits with its unit; "n/a" for None."""
+    if value is None:
+        return "n/a"
+    return f"{value:.{digits}g}{(' ' + unit) if unit else ''}"
+
+
+def pct(value) -> str:
+    """A signed percentage to two decimals; "n/a" for None."""
+    return "n/a" if value is None else f"{value:+.2f} %"

@@ -1,4 +1,4 @@
-"""The probe-interval study (issue 5): how the paper's stiffness estimate depends on dt_probe.
+"""The probe-interval study: how the paper's stiffness estimate depends on dt_probe.
 
 The paper approximates K = -dF_static/dx (STIFFNESS.md 1) by pushing a site
 with a finite force for a finite interval and fitting 16 directions
@@ -47,8 +47,6 @@ relaxed limit does not exist there either (``relaxed_singular``).
 from __future__ import annotations
 
 import dataclasses
-import math
-import os
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -56,9 +54,23 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
-from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
-from octoarm.io.netcdf import read_config, read_dataset
+from octoarm.experiments.common import (
+    AbstractStudy,
+    Comparison,
+    StudyInputs,
+    reaching_config_of,
+)
+from octoarm.experiments.registry import entry as registry_entry
+from octoarm.io.config import (
+    Config,
+    ProbeConfig,
+    ProbeIntervalStudyConfig,
+    build_control,
+    build_run,
+    parse_config,
+    resolve_reference,
+)
+from octoarm.io.netcdf import read_config
 from octoarm.model import geometry
 from octoarm.model.equilibrium import solve_equilibrium
 from octoarm.model.params import ArmParams
@@ -68,79 +80,16 @@ from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.interface import OctopusArmModel
 from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
 from octoarm.stiffness.linear import linear_response_stiffness
-from octoarm.stiffness.probe import (
-    DEFAULT_DURATION_S,
-    DEFAULT_FORCE_N,
-    ProbeSettings,
-    measure_stiffness,
-    stiffness_field,
-)
+from octoarm.stiffness.probe import ProbeSettings, measure_stiffness, stiffness_field
 
-NAME = "probe_interval"
-#: The estimator's probe steps (OctopusArmModel.probe_steps, ReachingSettings.probe_steps).
-SHORT_PROBE_STEPS = 16
-CONFIG_SECTIONS = ("arm", "muscle", "initial", "activation", "simulation")
 #: A distance of the estimate to a limit counts as "within" below this (relative).
 WITHIN = 0.1
 
 
-@dataclasses.dataclass(frozen=True)
-class ProbeIntervalSettings:
-    """Settings of the probe-interval study.
-
-    ``intervals_s``: dt_probe values of the small-force estimate (s).
-    ``finite_intervals_s``: those of the 16-direction estimate at ``force_n``
-    (N). ``reaching_times_s``: states of the reach (the nearest saved time of
-    a given dataset). ``site_fractions``: sites at these fractions of the arm
-    (boundary round(f N), at least 1). ``long_probe_steps``: fixed Rodas4
-    steps of probes longer than 2 ms (16 below). ``include_bent_arm``: add
-    the bent-arm case (a second arm: its own compilations, a simulation and a
-    Newton solve). ``bend_settle_s``: how long the bent arm is simulated
-    before its equilibrium is solved for (s).
-    """
-
-    intervals_s: tuple[float, ...] = (1e-7, 1e-6, 1e-5, 1e-4, 3e-4, 1e-3, 2e-3, 1e-2, 3e-2, 0.1,
-                                      1.0, 10.0, 100.0)
-    finite_intervals_s: tuple[float, ...] = (1e-6, 1e-4, 1e-3, 2e-3)
-    reaching_times_s: tuple[float, ...] = (0.3, 0.6, 1.5)
-    site_fractions: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9)
-    force_n: float = DEFAULT_FORCE_N
-    long_probe_steps: int = 64
-    include_bent_arm: bool = True
-    bend_settle_s: float = 1.0
-
-    def __post_init__(self):
-        for name in ("intervals_s", "finite_intervals_s"):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
-            if v.ndim != 1 or v.size < 1 or not np.all(np.isfinite(v) & (v > 0)) or np.any(np.diff(v) <= 0):
-                raise ValueError(f"{name} must be positive, finite and increasing, got {v.tolist()}")
-        if not set(self.finite_intervals_s) <= set(self.intervals_s):
-            raise ValueError(f"finite_intervals_s {self.finite_intervals_s} must be among intervals_s")
-        if DEFAULT_DURATION_S not in self.finite_intervals_s:
-            raise ValueError(f"finite_intervals_s must include the default {DEFAULT_DURATION_S} s")
-        f = np.asarray(self.site_fractions, dtype=np.float64)
-        if f.size < 1 or not np.all((f > 0) & (f <= 1)):
-            raise ValueError(f"site_fractions must lie in (0, 1], got {f.tolist()}")
-        if not (math.isfinite(self.force_n) and self.force_n > 0):
-            raise ValueError(f"force_n must be a finite number > 0, got {self.force_n!r}")
-        if self.long_probe_steps < SHORT_PROBE_STEPS:
-            raise ValueError(f"long_probe_steps must be >= {SHORT_PROBE_STEPS}, got {self.long_probe_steps}")
-        if not self.bend_settle_s > 0:
-            raise ValueError(f"bend_settle_s must be > 0, got {self.bend_settle_s!r}")
-
-    def probe_steps(self, interval_s: float) -> int:
-        """Fixed Rodas4 steps of a probe of ``interval_s`` (s)."""
-        return SHORT_PROBE_STEPS if interval_s <= DEFAULT_DURATION_S else self.long_probe_steps
-
-
-QUICK_SETTINGS = ProbeIntervalSettings(
-    intervals_s=(1e-6, 1e-4, 2e-3, 0.1, 10.0),
-    finite_intervals_s=(2e-3,),
-    reaching_times_s=(0.6, 1.5),
-    site_fractions=(0.3, 0.7),
-    long_probe_steps=SHORT_PROBE_STEPS,
-    include_bent_arm=False,
-)
+def probe_steps_at(settings: ProbeIntervalStudyConfig, probe: ProbeConfig, interval_s: float) -> int:
+    """Fixed Rodas4 steps of a probe of ``interval_s`` (s): the ``[probe]`` steps up to the
+    ``[probe]`` interval, ``long_probe_steps`` beyond."""
+    return probe.steps if interval_s <= probe.interval_s else settings.long_probe_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,33 +110,8 @@ def site_indices(n_segments: int, fractions) -> np.ndarray:
     return np.unique(np.minimum(boundaries, n_segments)) - 1
 
 
-def _default_reaching_config(quick: bool) -> SimulationConfig:
-    from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG, REACHING_QUICK_RTOL
-
-    cfg = parse_config(REACHING_DEFAULT_CONFIG)
-    if quick:
-        d = cfg.to_dict()
-        cfg = parse_config({**d, "simulation": {**d["simulation"], "rtol": REACHING_QUICK_RTOL}})
-    return cfg
-
-
-def _default_bending_config() -> SimulationConfig:
-    from octoarm.experiments.bending import BENDING_DEFAULT_CONFIG
-
-    return parse_config(BENDING_DEFAULT_CONFIG)
-
-
-def reaching_config_of(dataset: xr.Dataset) -> SimulationConfig:
-    """The simulation configuration a reaching dataset was written from (its ``config_toml``)."""
-    stored = read_config(dataset)
-    missing = [s for s in ("arm", "activation") if s not in stored]
-    if missing:
-        raise ValueError(f"the reaching dataset carries no configuration (missing {missing})")
-    return parse_config({k: v for k, v in stored.items() if k in CONFIG_SECTIONS})
-
-
 def reaching_cases(times_s, *, dataset: xr.Dataset | None = None,
-                   config: SimulationConfig | None = None, progress: bool = True) -> list[ProbeCase]:
+                   config: Config | None = None, progress: bool = True) -> list[ProbeCase]:
     """States of the reach at ``times_s`` (s): from ``dataset`` (nearest saved time; variables
     positions, velocities, activations) or simulated from ``config``."""
     if dataset is not None:
@@ -202,7 +126,9 @@ def reaching_cases(times_s, *, dataset: xr.Dataset | None = None,
             cases.append(ProbeCase(f"reach_{saved[i]:.3g}s", f"reach, t = {saved[i]:.3g} s", params,
                                    state, np.asarray(dataset["activations"].values[i]), float(saved[i])))
         return cases
-    cfg = config if config is not None else _default_reaching_config(False)
+    if config is None:
+        raise ValueError("reaching_cases needs a reaching dataset or a configuration")
+    cfg = config
     params, state0, schedule, _ = build_run(cfg)
     out_times = np.unique(np.concatenate([[0.0], np.asarray(times_s, dtype=np.float64)]))
     traj = simulate(params, state0, schedule, out_times, control=build_control(cfg, params),
@@ -215,7 +141,7 @@ def reaching_cases(times_s, *, dataset: xr.Dataset | None = None,
     return cases
 
 
-def bent_case(config: SimulationConfig, settle_s: float, *, progress: bool = True) -> ProbeCase:
+def bent_case(config: Config, settle_s: float, *, progress: bool = True) -> ProbeCase:
     """The bent arm: simulated for ``settle_s`` (s) from ``config``'s initial state under its
     constant activations, then solved to the static equilibrium it is approaching."""
     params, state0, schedule, _ = build_run(config)
@@ -244,9 +170,10 @@ METRIC_ATTRS = {
 }
 
 
-def _case_results(case: ProbeCase, settings: ProbeIntervalSettings, sites: np.ndarray, bar) -> dict:
+def _case_results(case: ProbeCase, settings: ProbeIntervalStudyConfig, probe_cfg: ProbeConfig,
+                  sites: np.ndarray, bar) -> dict:
     """Every estimate and limit at one case, as NumPy arrays (variants in model.static_variants order)."""
-    model = OctopusArmModel(case.params)
+    model = OctopusArmModel(case.params, probe_steps=probe_cfg.steps, force_split=probe_cfg.force_split)
     states = ArmState(case.state.positions[None], case.state.velocities[None])
     acts = jnp.asarray(case.activation)[None]
     tangent = np.asarray(geometry.boundary_tangents(case.state.positions))[sites + 1]
@@ -254,17 +181,20 @@ def _case_results(case: ProbeCase, settings: ProbeIntervalSettings, sites: np.nd
 
     small = []
     for dt in settings.intervals_s:
-        m = OctopusArmModel(case.params, probe_steps=settings.probe_steps(dt))
+        m = OctopusArmModel(case.params, probe_steps=probe_steps_at(settings, probe_cfg, dt),
+                            force_split=probe_cfg.force_split)
         small.append(np.asarray(linear_response_stiffness(m, states, acts, sites, dt).K[0]))
         bar.update(1)
     out["small_K"] = np.stack(small, axis=-3)  # (S, V, I, 2, 2)
 
     finite, err_major = [], []
     for dt in settings.finite_intervals_s:
-        m = OctopusArmModel(case.params, probe_steps=settings.probe_steps(dt))
+        m = OctopusArmModel(case.params, probe_steps=probe_steps_at(settings, probe_cfg, dt),
+                            force_split=probe_cfg.force_split)
         # every site with the default batching, then the requested ones: the same compiled probe
         # as the reaching and bending studies' (one compilation less in `octoarm reproduce`)
-        probe = ProbeSettings(force_n=settings.force_n, duration_s=dt)
+        probe = ProbeSettings(force_n=probe_cfg.force_n, interval_s=dt,
+                              n_directions=probe_cfg.n_directions)
         every = np.arange(m.n_sites)
         field = measure_stiffness(m, states, acts, every, probe, progress=False)
         fits = [stiffness_field(field.probes, variant=v) for v in range(len(out["variants"]))]
@@ -293,8 +223,8 @@ def _finite_or_zero(values, valid):
     return np.where(valid, values, 0.0)
 
 
-def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalSettings, *,
-                           progress: bool = True) -> xr.Dataset:
+def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalStudyConfig,
+                           probe_cfg: ProbeConfig, *, progress: bool = True) -> xr.Dataset:
     """Compute every estimate and limit at every case and return the study's Dataset.
 
     Dims: case, site, static_pressure_load (the two static-force
@@ -309,7 +239,7 @@ def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalSettin
     sites = site_indices(n_segments.pop(), settings.site_fractions)
     n_steps = len(cases) * (len(settings.intervals_s) + len(settings.finite_intervals_s) + 1)
     with tqdm(total=n_steps, unit="probe set", delay=3.0, disable=not progress) as bar:
-        res = [_case_results(c, settings, sites, bar) for c in cases]
+        res = [_case_results(c, settings, probe_cfg, sites, bar) for c in cases]
     variants = res[0]["variants"]
 
     def stack(key):
@@ -366,7 +296,8 @@ def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalSettin
                                     {"units": "N", "long_name": "max |Z^T F_static|: 0 at a static equilibrium"})
     data["site_tangent"] = (("case", "site", "component"), tangent, {"units": "1"})
     data["probe_steps"] = (("probe_interval_s",),
-                           np.array([settings.probe_steps(dt) for dt in settings.intervals_s]))
+                           np.array([probe_steps_at(settings, probe_cfg, dt)
+                                     for dt in settings.intervals_s]))
     params = cases[0].params
     arc = np.asarray(params.rest_arc_positions)[sites + 1]
     ds = xr.Dataset(
@@ -386,8 +317,10 @@ def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalSettin
             "row": ["x", "y"], "col": ["x", "y"], "component": ["x", "y"],
         },
     )
-    ds.attrs.update(probe_force_n=float(settings.force_n), default_probe_interval_s=DEFAULT_DURATION_S,
-                    short_probe_steps=SHORT_PROBE_STEPS, long_probe_steps=int(settings.long_probe_steps))
+    ds.attrs.update(probe_force_n=float(probe_cfg.force_n),
+                    default_probe_interval_s=float(probe_cfg.interval_s),
+                    short_probe_steps=int(probe_cfg.steps),
+                    long_probe_steps=int(settings.long_probe_steps))
     return ds
 
 
@@ -414,8 +347,9 @@ def probe_interval_summary(ds: xr.Dataset) -> dict:
     stiffness, median over the sites where the limit exists) and the intervals within
     ``WITHIN`` (10 %) of each limit, plus where the relaxed limit is singular."""
     dts = ds["probe_interval_s"].values
-    i2 = int(np.argmin(np.abs(dts - DEFAULT_DURATION_S)))
-    f2 = int(np.argmin(np.abs(ds["finite_probe_interval_s"].values - DEFAULT_DURATION_S)))
+    default_dt = float(ds.attrs["default_probe_interval_s"])
+    i2 = int(np.argmin(np.abs(dts - default_dt)))
+    f2 = int(np.argmin(np.abs(ds["finite_probe_interval_s"].values - default_dt)))
     cases = {}
     for ci, case in enumerate(ds["case"].values):
         per_var = {}
@@ -453,8 +387,9 @@ def probe_interval_summary(ds: xr.Dataset) -> dict:
             "variants": per_var,
         }
     return {
-        "default_probe_interval_s": DEFAULT_DURATION_S,
-        "probe_force_n": float(ds.attrs.get("probe_force_n", DEFAULT_FORCE_N)),
+        "default_probe_interval_s": default_dt,
+        "probe_force_n": float(ds.attrs["probe_force_n"]),
+        "short_probe_steps": int(ds.attrs["short_probe_steps"]),
         "sites": ds["site"].values.tolist(),
         "site_arc_position_m": ds["site_arc_position"].values.tolist(),
         "probe_intervals_s": dts.tolist(),
@@ -489,8 +424,9 @@ def probe_interval_comparisons(summary: dict) -> tuple[Comparison, ...]:
     rows = [
         Comparison(
             "Sec. III", "probe interval dt_probe used by the reproduction (s)", "not stated",
-            f"{DEFAULT_DURATION_S:g} s (ProbeSettings.duration_s), 16 Rodas4 steps",
-            value=DEFAULT_DURATION_S, agrees=None,
+            f"{summary['default_probe_interval_s']:g} s ([probe] interval_s), "
+            f"{summary['short_probe_steps']} Rodas4 steps",
+            value=summary["default_probe_interval_s"], agrees=None,
             explanation=(
                 "Chosen short against the 1 s motion (the wave front moves 0.5 mm) and against "
                 "the ~0.1 s viscoelastic relaxation of an active muscle, so that K describes the "
@@ -506,18 +442,18 @@ def probe_interval_comparisons(summary: dict) -> tuple[Comparison, ...]:
     for var, entry in (("configuration_only", co), ("with_external", we)):
         if entry.get("median_estimate_over_relaxed") is not None:
             rows.append(Comparison(
-                "issue 5", f"2 ms estimate / relaxed limit, tangential, {var}, {desc} (median over sites)",
+                "beyond the paper", f"2 ms estimate / relaxed limit, tangential, {var}, {desc} (median over sites)",
                 "(no limit computed)", fmt(entry["median_estimate_over_relaxed"]),
                 value=entry["median_estimate_over_relaxed"], agrees=None))
         if entry.get("median_estimate_over_instantaneous") is not None:
             rows.append(Comparison(
-                "issue 5", f"2 ms estimate / instantaneous limit, tangential, {var}, {desc} (median over sites)",
+                "beyond the paper", f"2 ms estimate / instantaneous limit, tangential, {var}, {desc} (median over sites)",
                 "(no limit computed)", fmt(entry["median_estimate_over_instantaneous"]),
                 value=entry["median_estimate_over_instantaneous"], agrees=None))
     missing = [summary["cases"][c]["description"] for c in summary["cases"]
                if not all(summary["cases"][c]["relaxed_limit_exists_at_sites"])]
     rows.append(Comparison(
-        "issue 5", "states without a relaxed limit", "(not discussed)",
+        "beyond the paper", "states without a relaxed limit", "(not discussed)",
         ", ".join(missing) if missing else "none", agrees=None,
         explanation=("The reduced stiffness of the constrained static system is not positive "
                      "definite there: during the reach the arm is moving and the constraint's "
@@ -525,7 +461,7 @@ def probe_interval_comparisons(summary: dict) -> tuple[Comparison, ...]:
                      "almost no stiffness; no equilibrium for a long probe to settle into.")
         if missing else ""))
     rows.append(Comparison(
-        "issue 5", "instantaneous limit with the external-load pressure counted as static",
+        "beyond the paper", "instantaneous limit with the external-load pressure counted as static",
         "(not discussed)", "infinite: K ~ C / dt^2", agrees=None,
         explanation=("With StaticPressureLoad.WITH_EXTERNAL the pressure answers the probe force "
                      "before anything moves, so dF stays finite while dx ~ dt^2; the tangential "
@@ -533,73 +469,45 @@ def probe_interval_comparisons(summary: dict) -> tuple[Comparison, ...]:
     return tuple(rows)
 
 
-def study_config(settings: ProbeIntervalSettings, quick: bool, reaching_cfg: dict,
-                 bending_cfg: dict) -> dict:
-    """The JSON-able configuration that identifies a probe-interval result on disk."""
-    return {
-        "study": {"name": NAME, "quick": bool(quick), **{
-            k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(settings).items()}},
-        "reaching": reaching_cfg,
-        "bending": bending_cfg,
-    }
+class ProbeIntervalStudy(AbstractStudy):
+    """The stiffness estimate against the probe interval, with its instantaneous and relaxed limits.
 
-
-def run_probe_interval_study(
-    out_dir,
-    *,
-    quick: bool = False,
-    force: bool = False,
-    progress: bool = True,
-    reaching_dataset: xr.Dataset | str | os.PathLike | None = None,
-    reaching_config: SimulationConfig | None = None,
-    bending_config: SimulationConfig | None = None,
-    settings: ProbeIntervalSettings | None = None,
-    figures: bool = True,
-) -> StudyOutput:
-    """The probe-interval study into ``out_dir``: probe_interval.nc, fig_probe_interval.png and
-    probe_interval_summary.json.
-
-    ``reaching_dataset``: the reaching study's Dataset or the path of its
-    reaching.nc (states at the nearest saved times); without it the reach is
-    simulated here (only up to the probed times) from ``reaching_config``
-    (default: the reaching study's, at rtol 1e-4 with ``quick``).
-    ``bending_config``: the bent arm's configuration (default
-    configs/bending.toml's). ``settings``: default
-    :class:`ProbeIntervalSettings` (``quick``: :data:`QUICK_SETTINGS`). A
-    current ``probe_interval.nc`` is reused unless ``force``.
+    The states of the reach come from the reaching study's dataset; the bent
+    arm (``include_bent_arm``) from ``bent_arm_config`` (a packaged
+    configuration's name, or a TOML path).
     """
-    out = Path(out_dir)
-    if isinstance(reaching_dataset, (str, os.PathLike)):
-        if not Path(reaching_dataset).is_file():
-            raise FileNotFoundError(f"reaching dataset {reaching_dataset} does not exist")
-        reaching_dataset = read_dataset(reaching_dataset)
-    elif reaching_dataset is not None and not isinstance(reaching_dataset, xr.Dataset):
-        raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
-                         f"{type(reaching_dataset).__name__}")
-    settings = settings if settings is not None else (QUICK_SETTINGS if quick else ProbeIntervalSettings())
-    bend_cfg = bending_config if bending_config is not None else _default_bending_config()
-    if reaching_dataset is not None:
-        reach_cfg = reaching_config_of(reaching_dataset)
-        reach_source = {"dataset": read_config(reaching_dataset)}
-    else:
-        reach_cfg = reaching_config if reaching_config is not None else _default_reaching_config(quick)
-        reach_source = {"simulated": reach_cfg.to_dict()}
-    config = study_config(settings, quick, reach_source, bend_cfg.to_dict())
 
-    def compute():
-        cases = reaching_cases(settings.reaching_times_s, dataset=reaching_dataset, config=reach_cfg,
+    entry = registry_entry("probe_interval")
+
+    def _bent_config(self, cfg: Config) -> Config:
+        return parse_config(resolve_reference(cfg.study.probe_interval.bent_arm_config))
+
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict:
+        settings = cfg.study.probe_interval
+        bent = self._bent_config(cfg).simulation_dict() if settings.include_bent_arm else None
+        return {
+            "study": {"probe_interval": cfg.to_dict(study=self.name)["study"]["probe_interval"]},
+            "probe": cfg.to_dict()["probe"],
+            "reaching": {"dataset": read_config(inputs.reaching)},
+            **({"bending": bent} if bent is not None else {}),
+        }
+
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        settings = cfg.study.probe_interval
+        cases = reaching_cases(settings.reaching_times_s, dataset=inputs.reaching,
                                progress=progress)
         if settings.include_bent_arm:
-            cases.append(bent_case(bend_cfg, settings.bend_settle_s, progress=progress))
-        return probe_interval_dataset(cases, settings, progress=progress)
+            cases.append(bent_case(self._bent_config(cfg), settings.bend_settle_s,
+                                   progress=progress))
+        return probe_interval_dataset(cases, settings, cfg.probe, progress=progress)
 
-    ds, reused = reuse_or_compute(out / f"{NAME}.nc", config, compute, force=force)
-    summary = probe_interval_summary(ds)
-    comparisons = probe_interval_comparisons(summary)
-    write_summary(out, NAME, summary, comparisons)
-    figs = {}
-    if figures:
+    def summarise(self, ds: xr.Dataset, extra) -> dict:
+        return probe_interval_summary(ds)
+
+    def comparisons(self, summary) -> tuple[Comparison, ...]:
+        return probe_interval_comparisons(summary)
+
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot.probe_interval import figure_probe_interval
 
-        figs["fig_probe_interval"] = figure_probe_interval(ds, out / "fig_probe_interval.png")
-    return StudyOutput(NAME, out / f"{NAME}.nc", figs, summary, comparisons, reused)
+        return {"fig_probe_interval": figure_probe_interval(ds, out / "fig_probe_interval.png")}

@@ -9,8 +9,6 @@ paper's reported findings.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -18,19 +16,20 @@ import numpy as np
 import xarray as xr
 
 from octoarm.experiments.common import (
+    AbstractStudy,
     Comparison,
-    StudyOutput,
-    is_current,
-    reuse_or_compute,
-    write_summary,
+    StudyInputs,
+    finite_json,
+    fmt,
 )
-from octoarm.io.config import SimulationConfig, build_control, build_run, parse_config
+from octoarm.experiments.registry import entry as registry_entry
+from octoarm.io.config import Config, build_control, build_probe, build_run
 from octoarm.io.trajectory import activation_front, segment_activation
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.sim.simulate import Trajectory, simulate
 from octoarm.stiffness.bendpoint import detect_bend
-from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.interface import DEFAULT_PROBE_STEPS, ForceSplit, OctopusArmModel
 from octoarm.stiffness.probe import (
     ProbeSettings,
     StiffnessField,
@@ -49,47 +48,23 @@ PAPER_REACHING = {
 ALT_VARIABLES = ("K", "size", "shape", "delta_orientation", "tangential_stiffness",
                  "perpendicular_stiffness", "eig_error_major", "eig_error_minor")
 
-#: The reaching study's default configuration (the same as configs/reaching.toml; a test checks it).
-REACHING_DEFAULT_CONFIG: dict = {
-    "arm": {"shape": "tapered", "n_segments": 20, "length_m": 0.24, "width_base_m": 0.015,
-            "width_tip_m": 0.001},
-    "muscle": {"law": "hill", "curves": "placeholder"},
-    "initial": {"posture": "bent", "straight_length_m": 0.024, "radius_m": 0.02,
-                "bend_angle_deg": 135.0},
-    "activation": {"kind": "wave", "a_max": 1.0, "tau_s": 0.02, "travel_time_s": 1.0},
-    "simulation": {"duration_s": 1.5, "output_dt_s": 0.005},
-}
-#: Probe-time spacing of the full study (s): 101 times over the 1.5 s reach.
-REACHING_PROBE_DT_S = 0.015
-#: The instant of the paper's Figure 1 (s), always among the probe times.
-REACHING_FIGURE1_TIME_S = 0.125
-#: --quick: probe every 0.3 s (6 times, plus the Figure 1 instant) and integrate at rtol 1e-4.
-REACHING_QUICK_PROBE_DT_S = 0.3
-REACHING_QUICK_RTOL = 1e-4
-
 ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this
 
 
-@dataclasses.dataclass(frozen=True)
-class ReachingSettings:
-    """Settings of the reaching study.
+def probe_times(cfg: Config) -> np.ndarray:
+    """The reaching study's probe times (s): every ``probe_dt_s`` over the run, and the Figure 1
+    instant when it lies within the run (``[study.reaching]``)."""
+    settings = cfg.study.reaching
+    duration = float(cfg.simulation.duration_s)
+    n_probe = round(duration / settings.probe_dt_s) + 1
+    grid = np.round(settings.probe_dt_s * np.arange(n_probe), 12)
+    extra = [settings.figure1_time_s] if 0.0 <= settings.figure1_time_s <= duration else []
+    return np.unique(np.concatenate([grid, extra]))
 
-    ``probe_times_s``: the times t0 to probe (s), also the saved times of
-    the simulation; default 101 times 0, 0.015, ..., 1.5 s. ``probe``: the
-    probe force, interval and directions. ``probe_steps``: fixed Rodas4
-    steps per probe interval.
-    """
 
-    probe_times_s: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.5, 101), 10))
-    probe: ProbeSettings = ProbeSettings()  # noqa: RUF009 (immutable)
-    probe_steps: int = 16
-
-    def __post_init__(self):
-        t = np.asarray(self.probe_times_s, dtype=np.float64)
-        if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-            raise ValueError(f"probe_times_s must be finite and strictly increasing, got {t}")
-        if self.probe_steps < 1:
-            raise ValueError(f"probe_steps must be >= 1, got {self.probe_steps}")
+def probed_model(cfg: Config, params: ArmParams) -> OctopusArmModel:
+    """The probeable arm of ``[probe]``: its fixed probe steps and force split."""
+    return OctopusArmModel(params, probe_steps=cfg.probe.steps, force_split=cfg.probe.force_split)
 
 
 def site_activation(params: ArmParams, activations) -> np.ndarray:
@@ -191,7 +166,7 @@ def probed_dataset(
         ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
     ds.attrs.update(
         probe_force_n=float(probe.force_n),
-        probe_duration_s=float(probe.duration_s),
+        probe_interval_s=float(probe.interval_s),
         probe_directions=int(probe.n_directions),
         probe_steps=int(probe_steps),
         probe_force_split=model.force_split.value,
@@ -205,25 +180,29 @@ def run_reaching(
     params: ArmParams,
     state0: ArmState,
     schedule,
-    settings: ReachingSettings = ReachingSettings(),
+    times_s,
+    probe: ProbeSettings = ProbeSettings(),
     *,
+    probe_steps: int = DEFAULT_PROBE_STEPS,
+    force_split: ForceSplit = ForceSplit.EACH,
     control=None,
     front_arc_position_m=None,
     progress: bool = True,
 ) -> tuple[xr.Dataset, Trajectory]:
-    """Simulate the reach, probe every site at the probe times, and return the study Dataset.
+    """Simulate the reach, probe every site at ``times_s`` (s), and return the study Dataset.
 
+    ``probe``, ``probe_steps``, ``force_split``: the probes (``[probe]``).
     ``control``: the simulation's step control (default rtol 1e-6).
     ``front_arc_position_m``: the activation front's arc position (m) at each
     probe time, for bend detection (the bend region nearest the front,
     MODEL.md 10); None takes the most proximal bend region.
     """
-    times = np.asarray(settings.probe_times_s, dtype=np.float64)
+    times = np.asarray(times_s, dtype=np.float64)
     traj = simulate(params, state0, schedule, times, control=control, progress=progress)
-    model = OctopusArmModel(params, probe_steps=settings.probe_steps)
+    model = OctopusArmModel(params, probe_steps=probe_steps, force_split=force_split)
     sites = np.arange(model.n_sites)
-    field = probe_trajectory(model, traj, times, sites, settings.probe, progress=progress)
-    ds = probed_dataset(params, model, field, times, sites, settings.probe, settings.probe_steps)
+    field = probe_trajectory(model, traj, times, sites, probe, progress=progress)
+    ds = probed_dataset(params, model, field, times, sites, probe, probe_steps)
 
     front = None if front_arc_position_m is None else jnp.asarray(front_arc_position_m)
     bend = detect_bend(
@@ -378,138 +357,7 @@ def reaching_summary(ds: xr.Dataset) -> dict:
     summary["fraction_of_sites_tangential_above_perpendicular_at_end"] = float(
         np.mean(ds["tangential_stiffness"].values[-1] > ds["perpendicular_stiffness"].values[-1])
     )
-    return _finite_json(summary)
-
-
-def _finite_json(obj):
-    if isinstance(obj, dict):
-        return {k: _finite_json(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite_json(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def reaching_setup(config: SimulationConfig | None = None, *, quick: bool = False,
-                   force_n: float | None = None, probe_interval_s: float | None = None):
-    """The reaching study's model, settings and full configuration.
-
-    ``config``: the simulation configuration (default
-    :data:`REACHING_DEFAULT_CONFIG`); ``quick`` integrates at rtol
-    :data:`REACHING_QUICK_RTOL` and probes every
-    :data:`REACHING_QUICK_PROBE_DT_S` s instead of every
-    :data:`REACHING_PROBE_DT_S` s. ``force_n`` (N) and ``probe_interval_s``
-    (s) override the probe defaults. Returns ``(cfg, params, state0,
-    schedule, settings, study_config)``, the last the JSON-able dict that
-    identifies the result on disk.
-    """
-    cfg = config if config is not None else parse_config(REACHING_DEFAULT_CONFIG)
-    if quick:
-        d = cfg.to_dict()
-        cfg = parse_config({**d, "simulation": {**d["simulation"], "rtol": REACHING_QUICK_RTOL}})
-    params, state0, schedule, times = build_run(cfg)
-    dt = REACHING_QUICK_PROBE_DT_S if quick else REACHING_PROBE_DT_S
-    duration = float(times[-1] - times[0])
-    n_probe = round(duration / dt) + 1
-    grid = np.round(times[0] + dt * np.arange(n_probe), 12)
-    # the paper's Figure 1 instant, probed exactly when it lies within the run
-    extra = [REACHING_FIGURE1_TIME_S] if times[0] <= REACHING_FIGURE1_TIME_S <= times[-1] else []
-    probe_times = tuple(float(t) for t in np.unique(np.concatenate([grid, extra])))
-    probe_kw = {}
-    if force_n is not None:
-        probe_kw["force_n"] = force_n
-    if probe_interval_s is not None:
-        probe_kw["duration_s"] = probe_interval_s
-    settings = ReachingSettings(probe_times_s=probe_times, probe=ProbeSettings(**probe_kw))
-    study_config = {**cfg.to_dict(), "study": {
-        "name": "reaching", "quick": bool(quick), "probe_times_s": list(probe_times),
-        "probe_force_n": float(settings.probe.force_n),
-        "probe_duration_s": float(settings.probe.duration_s),
-        "probe_directions": int(settings.probe.n_directions),
-        "probe_steps": int(settings.probe_steps),
-    }}
-    return cfg, params, state0, schedule, settings, study_config
-
-
-def reaching_is_current(out_dir, *, quick: bool = False) -> bool:
-    """Whether ``out_dir/reaching.nc`` holds the default study (``quick`` or full) of this code."""
-    return is_current(Path(out_dir) / "reaching.nc", reaching_setup(quick=quick)[-1])
-
-
-def compile_reaching_probe(*, quick: bool = False) -> None:
-    """Compile the default reaching study's probe kernel by probing its initial state once.
-
-    Every site, the study's probe settings and steps: the same compiled
-    function (one time of 20 sites x 16 directions per call) that the
-    reaching and bending studies call. With JAX's persistent compilation
-    cache on (the command line's default), the kernel is written there, and
-    another process that needs it loads it instead of compiling it:
-    ``octoarm reproduce`` calls this first in its second process, while the
-    first simulates the reach (:mod:`octoarm.experiments.reproduce`).
-    """
-    from octoarm.stiffness.probe import probe as run_probes
-
-    _, params, state0, schedule, settings, _ = reaching_setup(quick=quick)
-    model = OctopusArmModel(params, probe_steps=settings.probe_steps)
-    states = ArmState(state0.positions[None], state0.velocities[None])
-    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
-    run_probes(model, states, activation, np.arange(model.n_sites), settings.probe, progress=False)
-
-
-def run_reaching_study(
-    out_dir,
-    *,
-    quick: bool = False,
-    force: bool = False,
-    progress: bool = True,
-    config: SimulationConfig | None = None,
-    force_n: float | None = None,
-    probe_interval_s: float | None = None,
-    figures: bool = True,
-) -> StudyOutput:
-    """The reaching study into ``out_dir``: reaching.nc, Figures 1-3, the animation, the summary.
-
-    A ``reaching.nc`` already written from the same configuration and
-    settings is reused (``force`` recomputes). See :func:`reaching_setup` for
-    the arguments. ``figures=False`` skips the figures and the animation
-    (for studies that only need the dataset).
-    """
-    from octoarm.plot import stiffness as splot
-
-    out = Path(out_dir)
-    cfg, params, state0, schedule, settings, study_config = reaching_setup(
-        config, quick=quick, force_n=force_n, probe_interval_s=probe_interval_s)
-    times = settings.probe_times_s
-
-    def compute():
-        ds, _ = run_reaching(
-            params, state0, schedule, settings,
-            control=build_control(cfg, params),
-            front_arc_position_m=activation_front(schedule, np.asarray(times)),
-            progress=progress,
-        )
-        return ds
-
-    ds, reused = reuse_or_compute(out / "reaching.nc", study_config, compute, force=force)
-    summary = reaching_summary(ds)
-    comparisons = reaching_comparisons(summary)
-    write_summary(out, "reaching", summary, comparisons)
-    figs = {}
-    if figures:
-        figs = {
-            "fig1": splot.figure1(ds, out / "fig1_probe.png"),
-            "fig2": splot.figure2(ds, out / "fig2_ellipses.png"),
-            "fig3": splot.figure3(ds, out / "fig3_size_shape_orientation.png"),
-            "animation": splot.animate_ellipses(ds, out / "reaching_ellipses.gif"),
-        }
-    return StudyOutput("reaching", out / "reaching.nc", figs, summary, comparisons, reused)
-
-
-def _fmt(value, unit="", digits=3) -> str:
-    if value is None:
-        return "n/a"
-    return f"{value:.{digits}g}{(' ' + unit) if unit else ''}"
+    return finite_json(summary)
 
 
 def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
@@ -523,7 +371,7 @@ def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
     med = align["median_abs_delta_orientation_deg"]
     rows.append(Comparison(
         "Fig. 2", "ellipse major axis against the arm tangent away from the bend, median |delta| (deg)",
-        "aligned with the tangent", _fmt(med, "deg"), med,
+        "aligned with the tangent", fmt(med, "deg"), med,
         None if med is None else med < 5.0,
         "" if med is not None and med < 5.0 else "not aligned: see the static-pressure definition "
         "(StaticPressureLoad) in the reaching summary",
@@ -532,20 +380,20 @@ def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
     ok = out is not None and abs(out - PAPER_REACHING["delta_orientation_at_bend_deg"]) < 10.0
     rows.append(Comparison(
         "Fig. 2", "orientation of the ellipse at the bend point, outward from the tangent (deg)",
-        "about 30 deg outward", _fmt(out, "deg"), out, ok,
+        "about 30 deg outward", fmt(out, "deg"), out, ok,
         "" if ok else "differs by more than 10 deg from the paper's value",
     ))
     frac = order["fraction_of_site_pairs_in_order"]
     rows.append(Comparison(
         "Fig. 3", "fraction of neighbouring site pairs whose stiffening onset is proximal first",
-        "proximal sites stiffen first", _fmt(frac), frac,
+        "proximal sites stiffen first", fmt(frac), frac,
         None if frac is None else frac >= 0.8,
         "" if frac is not None and frac >= 0.8 else "the onset is not ordered proximal to distal",
     ))
     after = order["median_fraction_of_log_size_increase_after_bend_passes"]
     rows.append(Comparison(
         "Fig. 3", "median share of a site's stiffening (log size) after the bend has passed it",
-        "most of the stiffening happens after the bend passes", _fmt(after), after,
+        "most of the stiffening happens after the bend passes", fmt(after), after,
         None if after is None else after > 0.5,
         "" if after is not None and after > 0.5 else "most stiffening happens before the bend passes",
     ))
@@ -558,7 +406,7 @@ def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
         v, p = err[key], err[paper_key]
         ok = v is not None and v <= p
         rows.append(Comparison(
-            "Sec. IV-A", label, f"< {p:g} %", _fmt(v, "%"), v, ok,
+            "Sec. IV-A", label, f"< {p:g} %", fmt(v, "%"), v, ok,
             "" if ok else "our least-squares error is larger than the paper's bound; the error "
             "definition (one-sigma from the fit covariance, octoarm.stiffness.fit) is ours, the "
             "paper does not define it",
@@ -567,9 +415,67 @@ def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
         a = alt["median_abs_delta_orientation_away_deg"]
         rows.append(Comparison(
             "Fig. 2 (alt.)", "as row 1 with the configuration-only static pressure (deg)",
-            "aligned with the tangent", _fmt(a, "deg"), a, None if a is None else a < 5.0,
+            "aligned with the tangent", fmt(a, "deg"), a, None if a is None else a < 5.0,
             "the alternative definition of the static force (MODEL.md 5.4, StaticPressureLoad."
             "CONFIGURATION_ONLY) turns the ellipses perpendicular to the arm; the default follows "
             "the spec literally and reproduces the paper",
         ))
     return tuple(rows)
+
+
+def compile_reaching_probe(cfg: Config) -> None:
+    """Compile the reaching study's probe kernel by probing the initial state of ``cfg`` once.
+
+    Every site, the study's probe settings and steps: the same compiled
+    function (one time of all sites x 16 directions per call) that the
+    reaching and bending studies call. With JAX's persistent compilation
+    cache on (the command line's default), the kernel is written there, and
+    another process that needs it loads it instead of compiling it:
+    ``octoarm reproduce`` calls this first in its second process, while the
+    first simulates the reach (:mod:`octoarm.experiments.reproduce`).
+    """
+    from octoarm.stiffness.probe import probe as run_probes
+
+    params, state0, schedule, _ = build_run(cfg)
+    model = probed_model(cfg, params)
+    states = ArmState(state0.positions[None], state0.velocities[None])
+    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    run_probes(model, states, activation, np.arange(model.n_sites), build_probe(cfg),
+               progress=False)
+
+
+class ReachingStudy(AbstractStudy):
+    """Section IV-A: stiffness ellipses at every site and time of the reach (Figs. 1-3)."""
+
+    entry = registry_entry("reaching")
+
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict:
+        return cfg.to_dict(study=self.name)
+
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        params, state0, schedule, _ = build_run(cfg)
+        times = probe_times(cfg)
+        ds, _ = run_reaching(
+            params, state0, schedule, times, build_probe(cfg),
+            probe_steps=cfg.probe.steps, force_split=cfg.probe.force_split,
+            control=build_control(cfg, params),
+            front_arc_position_m=activation_front(schedule, times),
+            progress=progress,
+        )
+        return ds
+
+    def summarise(self, ds: xr.Dataset, extra) -> dict:
+        return reaching_summary(ds)
+
+    def comparisons(self, summary) -> tuple[Comparison, ...]:
+        return reaching_comparisons(summary)
+
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
+        from octoarm.plot import stiffness as splot
+
+        return {
+            "fig1": splot.figure1(ds, out / "fig1_probe.png"),
+            "fig2": splot.figure2(ds, out / "fig2_ellipses.png"),
+            "fig3": splot.figure3(ds, out / "fig3_size_shape_orientation.png"),
+            "animation": splot.animate_ellipses(ds, out / "reaching_ellipses.gif"),
+        }

@@ -10,7 +10,7 @@ estimate is trustworthy:
   last time of the reaching study's dataset) is probed at every site with
   every probe force F of the sweep (default 0.001 ... 0.1 N) at the default
   interval dt_probe = 2 ms, and with 0.001, 0.01 and 0.1 N at the other
-  intervals (default 0.5 ... 8 ms; ``RobustnessSettings.interval_forces_n``);
+  intervals (default 0.5 ... 8 ms; ``[study.robustness] interval_forces_n``);
 * the exact small-force limit K_lin (:mod:`octoarm.stiffness.linear`) at each
   interval is the F -> 0 reference;
 * per site, with the tangential stiffness k = t^T K t (t the local tangent at
@@ -33,7 +33,7 @@ Every probe run of one (interval, force) pair is one call of the batched
 probe engine (all sites x 16 directions); force and interval enter the
 compiled function as traced values, so the whole sweep compiles once (and
 the linear limit once). A site whose probes go unstable at some pair
-(:class:`~octoarm.stiffness.probe.ProbeUnstable`) is recorded as NaN with
+(non-finite runs, :func:`~octoarm.stiffness.probe.probe_runs`) is recorded as NaN with
 ``unstable`` set, not raised, and the other sites of that pair are kept.
 Figure 13's pair is rerun at segments 15 to N with 4 times the fixed probe
 steps (``steps_check``), to show how much of the distal change is the
@@ -47,43 +47,28 @@ ForceSplit.HALF (each node F/2), which is EACH at F/2, read off the sweep
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import hashlib
-import os
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from jaxtyping import Array, Bool, Float
-from tqdm.auto import tqdm
 
 from octoarm.experiments.common import (
+    AbstractStudy,
     Comparison,
-    StudyOutput,
-    code_version,
-    holds_config,
-    write_summary,
+    StudyInputs,
+    check_reaching_dataset,
+    fmt,
+    reaching_config_of,
 )
-from octoarm.io.config import SECTIONS, build_params, parse_config
-from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+from octoarm.experiments.registry import entry as registry_entry
+from octoarm.io.config import Config, LinearLimitWhere, RobustnessStudyConfig, build_params
 from octoarm.model.posture import ArmState
-from octoarm.stiffness.ellipse import ellipse_metrics
-from octoarm.stiffness.interface import ForceSplit, OctopusArmModel, ProbeableModel
-from octoarm.stiffness.linear import linear_response_stiffness
-from octoarm.stiffness.probe import (
-    DEFAULT_DIRECTIONS,
-    DEFAULT_DURATION_S,
-    DEFAULT_FORCE_N,
-    ProbeSettings,
-    ProbeUnstable,
-    check_sites,
-    probe,
-    stiffness_field,
-)
+from octoarm.stiffness.interface import ForceSplit, OctopusArmModel
+from octoarm.stiffness.probe import DEFAULT_DIRECTIONS
+from octoarm.stiffness.sweep import ProbeSweep, percent_change, probe_sweep
 
 #: The paper's Section VI numbers.
 PAPER_ROBUSTNESS = {
@@ -93,20 +78,6 @@ PAPER_ROBUSTNESS = {
     "proximal_max_change_pct": 1.0,  # "less than 1 percent" for segments 1-15
     "distal_max_change_pct": 41.0,  # "up to 41%" for the last 5 segments
 }
-BASELINE_FORCE_N = DEFAULT_FORCE_N  # 0.01 N, the paper's baseline
-LARGE_FORCE_N = 0.1  # the paper's Figure 13 force
-BASELINE_INTERVAL_S = DEFAULT_DURATION_S  # 2 ms, octoarm's default dt_probe
-#: The default sweep: forces (N) and probe intervals (s); baseline and 0.1 N included.
-ROBUSTNESS_FORCES_N = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
-ROBUSTNESS_INTERVALS_S = (0.0005, 0.001, 0.002, 0.004, 0.008)
-#: Forces probed at the intervals other than 2 ms (every force is probed at 2 ms).
-ROBUSTNESS_INTERVAL_FORCES_N = (0.001, 0.01, 0.1)
-#: --quick: the baseline, the paper's force and one smaller at 2 ms; Figure 13's pair at 1 ms.
-QUICK_FORCES_N = (0.001, 0.01, 0.1)
-QUICK_INTERVALS_S = (0.001, 0.002)
-QUICK_INTERVAL_FORCES_N = (0.01, 0.1)
-#: Figure 13's pair is rerun with this many times the probe steps (step-convergence check).
-STEPS_CHECK_FACTOR = 4
 #: An estimate counts as trustworthy where it is within this of the exact F -> 0 limit (%).
 TRUST_PCT = 1.0
 #: Relative errors below this are rounding, not the O(F^2) nonlinearity, and are
@@ -114,290 +85,30 @@ TRUST_PCT = 1.0
 ORDER_FIT_FLOOR = 1e-9
 
 
-class ProbeSweep(eqx.Module):
-    """Stiffness of one state over a grid of probe intervals I and forces F. S sites, V variants.
-
-    ``K``: (I, F, S, V, 2, 2) N/m, the 16-direction fit per static-force
-    definition V (:meth:`ProbeableModel.static_site_force_variants`; 0 the
-    model's default); NaN where ``unstable``. ``K_linear``: (I, S, V, 2, 2)
-    N/m, the exact F -> 0 limit at each interval; NaN where
-    ``linear_unstable``. ``relative_residual``: (I, F, S, V) fit residual
-    (dimensionless). ``tangent``, ``point``: (S, 2) unit tangent and site
-    point (m) at t0. ``unstable``: (I, F, S) whether that site's probes went
-    non-finite at that pair; ``linear_unstable``: (I, S) the same for the limit;
-    ``probed``: (I, F) which pairs were probed (the others are NaN).
-    """
-
-    forces_n: Float[Array, " F"]
-    intervals_s: Float[Array, " I"]
-    sites: Array
-    K: Float[Array, "I F S V 2 2"]
-    relative_residual: Float[Array, "I F S V"]
-    K_linear: Float[Array, "I S V 2 2"]
-    tangent: Float[Array, "S 2"]
-    point: Float[Array, "S 2"]
-    unstable: Bool[Array, "I F S"]
-    linear_unstable: Bool[Array, "I S"]
-    probed: Bool[Array, "I F"]
-
-    def tangential(self, variant: int = 0) -> Float[Array, "I F S"]:
-        """Tangential stiffness t^T K t (N/m) of the finite-force fits, under ``variant``."""
-        return ellipse_metrics(self.K[..., variant, :, :], self.tangent).tangential_stiffness
-
-    def perpendicular(self, variant: int = 0) -> Float[Array, "I F S"]:
-        """Perpendicular stiffness n^T K n (N/m) of the finite-force fits, under ``variant``."""
-        return ellipse_metrics(self.K[..., variant, :, :], self.tangent).perpendicular_stiffness
-
-    def tangential_linear(self, variant: int = 0) -> Float[Array, "I S"]:
-        """Tangential stiffness (N/m) of the exact F -> 0 limit, under ``variant``."""
-        return ellipse_metrics(self.K_linear[..., variant, :, :], self.tangent).tangential_stiffness
+def grid_index(grid, value: float) -> int:
+    """Index of ``value`` in a sweep grid (to 1e-12 relative)."""
+    return int(np.flatnonzero(np.isclose(grid, value, rtol=1e-12, atol=0.0))[0])
 
 
-def percent_change(k, k_ref):
-    """100 (k - k_ref) / k_ref (%), elementwise; ``k`` and ``k_ref`` broadcast (same unit)."""
-    k, k_ref = np.asarray(k, dtype=np.float64), np.asarray(k_ref, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return 100.0 * (k - k_ref) / k_ref
+def probed_pairs(settings: RobustnessStudyConfig) -> np.ndarray:
+    """(intervals, forces) bool: the pairs the study probes."""
+    forces = np.asarray(settings.forces_n, dtype=np.float64)
+    out = np.zeros((len(settings.intervals_s), forces.size), dtype=bool)
+    out[grid_index(settings.intervals_s, settings.baseline_interval_s)] = True
+    if settings.interval_forces_n == "all":
+        out[:] = True
+    else:
+        out[:, np.isclose(forces[:, None], np.asarray(settings.interval_forces_n)[None],
+                          rtol=1e-12, atol=0.0).any(axis=1)] = True
+    return out
 
 
-def _positive_sorted(values, name: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=np.float64).reshape(-1)
-    if arr.size == 0:
-        raise ValueError(f"{name} is empty")
-    bad = arr[~(np.isfinite(arr) & (arr > 0))]
-    if bad.size:
-        raise ValueError(f"{name} must be finite numbers > 0, got {float(bad[0])!r}")
-    if np.any(np.diff(arr) <= 0):
-        raise ValueError(f"{name} must be strictly increasing, got {arr.tolist()}")
-    return arr
-
-
-def _strong_batch(a):
-    a = jnp.asarray(a)
-    return jnp.asarray(a, dtype=a.dtype)[None]
-
-
-def probe_tolerant(model: ProbeableModel, states, activations, sites, settings: ProbeSettings,
-                   skip=None):
-    """:func:`~octoarm.stiffness.probe.probe`, with sites whose probes go unstable left out.
-
-    Returns ``(result, unstable)``: ``unstable`` (S,) marks the sites whose
-    runs went non-finite, and the sites of ``skip`` (S,) bool, which are not
-    probed; their entries of ``result`` are meaningless. A failing site is
-    swapped for a stable one and the batch rerun, so the array shapes (and
-    the compiled function) never change. Raises :class:`ProbeUnstable` only
-    when every site fails.
-    """
-    sites_np = np.asarray(sites).copy()
-    unstable = np.zeros(sites_np.size, dtype=bool) if skip is None else np.array(skip, dtype=bool)
-    if unstable.shape != sites_np.shape:
-        raise ValueError(f"skip must have one entry per site ({sites_np.size}), got {unstable.shape}")
-    if unstable.all():
-        raise ProbeUnstable("every site is skipped", time_index=0, site=int(sites_np[0]))
-    run_sites = np.where(unstable, sites_np[~unstable][0], sites_np)
-    while True:
-        try:
-            return probe(model, states, activations, run_sites, settings, progress=False), unstable
-        except ProbeUnstable as error:
-            failed = sites_np == error.site
-            if not failed.any() or unstable[failed].any():
-                raise  # not a site of this batch, or one already left out: cannot make progress
-            unstable |= failed
-            if unstable.all():
-                raise
-            run_sites = np.where(unstable, sites_np[~unstable][0], sites_np)
-
-
-def probe_sweep(
-    model: ProbeableModel,
-    state,
-    activation,
-    sites,
-    forces_n,
-    intervals_s,
-    *,
-    n_directions: int = DEFAULT_DIRECTIONS,
-    pairs=None,
-    linear=True,
-    progress: bool = True,
-) -> ProbeSweep:
-    """Probe one state at ``sites`` for (interval, force) pairs, and the F -> 0 limit.
-
-    ``state`` and ``activation``: the model's pytrees at t0 (no time axis).
-    ``forces_n``: probe forces F_ext (N), ``intervals_s``: probe intervals
-    dt_probe (s), each finite, > 0 and strictly increasing. ``pairs``: (I, F)
-    bool, the pairs to probe (default all; the others are NaN and not
-    ``probed``). Every pair is one batched call of
-    :func:`~octoarm.stiffness.probe.probe` (S x D pushed copies); the force
-    and the interval are traced, so nothing recompiles between pairs. Sites
-    whose probes go unstable at a pair are NaN there with ``unstable`` set
-    (:func:`probe_tolerant`); a site unstable at one force is not probed
-    at the larger forces of the same interval (a harder push of the same
-    state) and is recorded unstable there too. ``linear``: compute the exact
-    limit at every interval (True), at none (False) or at those of an (I,)
-    bool mask; elsewhere ``K_linear`` is NaN and ``linear_unstable`` False.
-    """
-    forces = _positive_sorted(forces_n, "forces_n")
-    intervals = _positive_sorted(intervals_s, "intervals_s")
-    sites_np = check_sites(model, sites)
-    # a time axis of one, and strong dtypes: a weak-typed input (jnp.full(n, 0.6)) would
-    # compile a second copy of the probe function for an otherwise identical call
-    states = jax.tree_util.tree_map(_strong_batch, state)
-    acts = jax.tree_util.tree_map(_strong_batch, activation)
-    n_i, n_f, n_s = intervals.size, forces.size, sites_np.size
-    probed = np.ones((n_i, n_f), dtype=bool) if pairs is None else np.array(pairs, dtype=bool)
-    if probed.shape != (n_i, n_f):
-        raise ValueError(f"pairs must have shape (intervals, forces) = {(n_i, n_f)}, "
-                         f"got {probed.shape}")
-    with_linear = np.broadcast_to(np.asarray(linear, dtype=bool), (n_i,)).copy()
-    zero = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], model.zero_load())
-    n_v = int(jax.eval_shape(
-        lambda st, ac, ld: model.static_site_force_variants(st, ac, ld, 0),
-        state, activation, jax.tree_util.tree_map(lambda a: a[0], zero),
-    ).shape[0])
-    k = np.full((n_i, n_f, n_s, n_v, 2, 2), np.nan)
-    resid = np.full((n_i, n_f, n_s, n_v), np.nan)
-    k_lin = np.full((n_i, n_s, n_v, 2, 2), np.nan)
-    unstable = np.zeros((n_i, n_f, n_s), dtype=bool)
-    lin_unstable = np.zeros((n_i, n_s), dtype=bool)
-    tangent = point = None
-    total = int(probed.sum()) + int(with_linear.sum())
-    with tqdm(total=total, unit="sweep point", disable=not progress) as bar:
-        for i, dt in enumerate(intervals):
-            known_bad = np.zeros(n_s, dtype=bool)
-            for j, f in enumerate(forces):
-                if not probed[i, j]:
-                    continue
-                # one chunk = this one state's S x D copies (a larger chunk would pad the
-                # single time with copies of itself)
-                settings = ProbeSettings(force_n=float(f), duration_s=float(dt),
-                                         n_directions=n_directions, chunk_size=n_s * n_directions)
-                try:
-                    result, bad = probe_tolerant(model, states, acts, sites_np, settings,
-                                                 skip=known_bad)
-                except ProbeUnstable:
-                    unstable[i, j] = True
-                    known_bad[:] = True
-                    bar.update(1)
-                    continue
-                unstable[i, j] = bad
-                known_bad = bad.copy()
-                for v in range(n_v):
-                    fit = stiffness_field(result, variant=v).fit
-                    k[i, j, :, v] = np.where(bad[:, None, None], np.nan, np.asarray(fit.K)[0])
-                    resid[i, j, :, v] = np.where(bad, np.nan, np.asarray(fit.relative_residual)[0])
-                if tangent is None:
-                    tangent = np.asarray(result.tangent)[0]
-                    point = np.asarray(result.point)[0]
-                bar.update(1)
-            if with_linear[i]:
-                k_i = np.asarray(linear_response_stiffness(model, states, acts, sites_np, float(dt)).K)[0]
-                finite = np.isfinite(k_i).all(axis=(-3, -2, -1))
-                k_lin[i] = np.where(finite[:, None, None, None], k_i, np.nan)
-                lin_unstable[i] = ~finite
-                bar.update(1)
-    if tangent is None:
-        raise ProbeUnstable(
-            "every probe of the sweep went unstable (non-finite); use more probe steps or "
-            "gentler probes", time_index=0, site=int(sites_np[0]),
-        )
-    return ProbeSweep(
-        jnp.asarray(forces), jnp.asarray(intervals), jnp.asarray(sites_np), jnp.asarray(k),
-        jnp.asarray(resid), jnp.asarray(k_lin), jnp.asarray(tangent), jnp.asarray(point),
-        jnp.asarray(unstable), jnp.asarray(lin_unstable), jnp.asarray(probed),
-    )
-
-
-# --------------------------------------------------------------------------- the study
-
-
-class LinearLimit(enum.Enum):
-    """Where the robustness study computes the exact F -> 0 limit (the error reference)."""
-
-    EVERY_INTERVAL = "every_interval"
-    BASELINE_INTERVAL = "baseline_interval"
-    NONE = "none"
-
-
-@dataclasses.dataclass(frozen=True)
-class RobustnessSettings:
-    """Settings of the robustness study.
-
-    ``forces_n`` (N) and ``intervals_s`` (s): the sweep grid, strictly
-    increasing; it must contain ``baseline_force_n`` (0.01 N),
-    ``large_force_n`` (0.1 N) and ``baseline_interval_s`` (2 ms).
-    ``interval_forces_n``: the forces probed at the intervals other than
-    the baseline one (the baseline interval gets every force); they must
-    include the baseline and large forces; None probes the full grid.
-    ``linear``: where the exact F -> 0 limit is computed (:class:`LinearLimit`;
-    --quick skips it: its compilation alone takes ~10-40 s).
-    ``steps_check_factor``: Figure 13's pair is also probed with this many
-    times the probe steps at the distal sites (segments 15 on; a check that
-    the fixed-step probe runs are converged; 0 skips it, as --quick does).
-    """
-
-    forces_n: tuple[float, ...] = ROBUSTNESS_FORCES_N
-    intervals_s: tuple[float, ...] = ROBUSTNESS_INTERVALS_S
-    baseline_force_n: float = BASELINE_FORCE_N
-    large_force_n: float = LARGE_FORCE_N
-    baseline_interval_s: float = BASELINE_INTERVAL_S
-    interval_forces_n: tuple[float, ...] | None = ROBUSTNESS_INTERVAL_FORCES_N
-    steps_check_factor: int = STEPS_CHECK_FACTOR
-    linear: LinearLimit = LinearLimit.EVERY_INTERVAL
-
-    def __post_init__(self):
-        if not isinstance(self.linear, LinearLimit):
-            raise TypeError(f"linear must be a LinearLimit, got {self.linear!r}")
-        if self.steps_check_factor < 0:
-            raise ValueError(f"steps_check_factor must be >= 0, got {self.steps_check_factor!r}")
-        forces = _positive_sorted(self.forces_n, "forces_n")
-        intervals = _positive_sorted(self.intervals_s, "intervals_s")
-        for name, value, grid in (("baseline_force_n", self.baseline_force_n, forces),
-                                  ("large_force_n", self.large_force_n, forces),
-                                  ("baseline_interval_s", self.baseline_interval_s, intervals)):
-            if not np.any(np.isclose(grid, value, rtol=1e-12, atol=0.0)):
-                raise ValueError(f"{name} = {value!r} is not in the sweep {grid.tolist()}")
-        if self.interval_forces_n is not None:
-            sub = _positive_sorted(self.interval_forces_n, "interval_forces_n")
-            for value in [*sub, self.baseline_force_n, self.large_force_n]:
-                if not np.any(np.isclose(forces, value, rtol=1e-12, atol=0.0)):
-                    raise ValueError(f"interval_forces_n: {value!r} is not in forces_n {forces.tolist()}")
-            for value in (self.baseline_force_n, self.large_force_n):
-                if not np.any(np.isclose(sub, value, rtol=1e-12, atol=0.0)):
-                    raise ValueError(f"interval_forces_n must include {value!r} (Figure 13's pair), "
-                                     f"got {sub.tolist()}")
-
-    @classmethod
-    def default(cls, quick: bool = False) -> RobustnessSettings:
-        """The full sweep, or the --quick one."""
-        if quick:
-            return cls(forces_n=QUICK_FORCES_N, intervals_s=QUICK_INTERVALS_S,
-                       interval_forces_n=QUICK_INTERVAL_FORCES_N, steps_check_factor=0,
-                       linear=LinearLimit.NONE)
-        return cls()
-
-    def pairs(self) -> np.ndarray:
-        """(intervals, forces) bool: the pairs the study probes."""
-        forces = np.asarray(self.forces_n, dtype=np.float64)
-        out = np.zeros((len(self.intervals_s), forces.size), dtype=bool)
-        out[self.index("intervals_s", self.baseline_interval_s)] = True
-        if self.interval_forces_n is None:
-            out[:] = True
-        else:
-            out[:, np.isclose(forces[:, None], np.asarray(self.interval_forces_n)[None], rtol=1e-12,
-                              atol=0.0).any(axis=1)] = True
-        return out
-
-    def linear_intervals(self) -> np.ndarray:
-        """(intervals,) bool: where the study computes the exact F -> 0 limit."""
-        out = np.full(len(self.intervals_s), self.linear is LinearLimit.EVERY_INTERVAL)
-        if self.linear is LinearLimit.BASELINE_INTERVAL:
-            out[self.index("intervals_s", self.baseline_interval_s)] = True
-        return out
-
-    def index(self, grid: str, value: float) -> int:
-        """Index of ``value`` in the ``grid`` ("forces_n" or "intervals_s")."""
-        return int(np.flatnonzero(np.isclose(getattr(self, grid), value, rtol=1e-12, atol=0.0))[0])
+def linear_intervals(settings: RobustnessStudyConfig) -> np.ndarray:
+    """(intervals,) bool: where the study computes the exact F -> 0 limit."""
+    out = np.full(len(settings.intervals_s), settings.linear is LinearLimitWhere.EVERY_INTERVAL)
+    if settings.linear is LinearLimitWhere.BASELINE_INTERVAL:
+        out[grid_index(settings.intervals_s, settings.baseline_interval_s)] = True
+    return out
 
 
 def steps_check_sites(n_sites: int) -> np.ndarray:
@@ -406,30 +117,19 @@ def steps_check_sites(n_sites: int) -> np.ndarray:
     return np.arange(n_prox - 1, n_sites)
 
 
-def _check_reaching(reaching: xr.Dataset) -> None:
-    for var in ("positions", "velocities", "activations"):
-        if var not in reaching:
-            raise ValueError(f"the reaching dataset has no variable {var!r}")
-    if reaching.sizes.get("time", 0) < 1:
-        raise ValueError("the reaching dataset has no time")
-
-
 def reaching_end_state(reaching: xr.Dataset) -> tuple[OctopusArmModel, ArmState, jax.Array, float]:
     """The probeable arm and its state at the last time of a reaching study dataset.
 
     Rebuilds the :class:`~octoarm.model.params.ArmParams` from the stored
-    configuration (the "study" table dropped) and takes positions (m),
-    velocities (m/s) and activations at the last time. The model uses the
-    reaching study's probe steps and force split. Returns ``(model, state,
-    activation, time_s)``.
+    configuration and takes positions (m), velocities (m/s) and activations
+    at the last time. The model uses the reaching study's probe steps and
+    force split. Returns ``(model, state, activation, time_s)``.
     """
-    _check_reaching(reaching)
-    config = read_config(reaching)
-    study = config.get("study", {})
-    # the simulation configuration; the study's own keys ("study", "code_version") dropped
-    params = build_params(parse_config({k: v for k, v in config.items() if k in SECTIONS}))
-    probe_steps = int(reaching.attrs.get("probe_steps", study.get("probe_steps", 16)))
-    split = ForceSplit(str(reaching.attrs.get("probe_force_split", ForceSplit.EACH.value)))
+    check_reaching_dataset(reaching)
+    cfg = reaching_config_of(reaching)
+    params = build_params(cfg)
+    probe_steps = int(reaching.attrs.get("probe_steps", cfg.probe.steps))
+    split = ForceSplit(str(reaching.attrs.get("probe_force_split", cfg.probe.force_split.value)))
     model = OctopusArmModel(params, probe_steps=probe_steps, force_split=split)
     last = reaching.isel(time=-1)
     state = ArmState(jnp.asarray(last["positions"].values), jnp.asarray(last["velocities"].values))
@@ -437,7 +137,7 @@ def reaching_end_state(reaching: xr.Dataset) -> tuple[OctopusArmModel, ArmState,
     return model, state, activation, float(last["time"].values)
 
 
-def robustness_dataset(model: OctopusArmModel, sweep: ProbeSweep, settings: RobustnessSettings,
+def robustness_dataset(model: OctopusArmModel, sweep: ProbeSweep, settings: RobustnessStudyConfig,
                        time_s: float, check: ProbeSweep | None = None,
                        check_steps: int = 0) -> xr.Dataset:
     """The study's Dataset over (probe_interval_s, force_n, site) from a :class:`ProbeSweep`.
@@ -448,8 +148,8 @@ def robustness_dataset(model: OctopusArmModel, sweep: ProbeSweep, settings: Robu
     """
     params = model.params
     sites = np.asarray(sweep.sites)
-    jf = settings.index("forces_n", settings.baseline_force_n)
-    ji = settings.index("intervals_s", settings.baseline_interval_s)
+    jf = grid_index(settings.forces_n, settings.baseline_force_n)
+    ji = grid_index(settings.intervals_s, settings.baseline_interval_s)
     d3 = ("probe_interval_s", "force_n", "site")
     data = {}
     for v, suffix in enumerate(("", "_alt")[: sweep.K.shape[3]]):
@@ -703,13 +403,6 @@ def _below(fig13: dict, threshold: float) -> str:
     return ", ".join(str(x) for x in segs) if segs else "none"
 
 
-def _fmt(value, unit="", digits=3) -> str:
-    if value is None:
-        return "n/a"
-    return f"{value:.{digits}g}{(' ' + unit) if unit else ''}"
-
-
-#: The distal maximum agrees with the paper's 41 % when within this relative margin of it.
 DISTAL_AGREEMENT_RTOL = 0.25
 
 
@@ -741,12 +434,12 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
     rows = []
     prox_ok = prox is not None and prox < paper["proximal_max_change_pct"]
     alt_text = "; ".join(
-        f"{name}: {_fmt(a['proximal_max_abs_pct'], '%')} (segments 1-15), "
-        f"{_fmt(a.get('distal_max_abs_pct'), '%')} (16-20)"
+        f"{name}: {fmt(a['proximal_max_abs_pct'], '%')} (segments 1-15), "
+        f"{fmt(a.get('distal_max_abs_pct'), '%')} (16-20)"
         for name, a in alts.items() if name != "probe_interval"
     )
     interval_text = ", ".join(
-        f"{k}: {_fmt(v['proximal_max_abs_pct'], '%')} / {_fmt(v.get('distal_max_abs_pct'), '%')}"
+        f"{k}: {fmt(v['proximal_max_abs_pct'], '%')} / {fmt(v.get('distal_max_abs_pct'), '%')}"
         for k, v in alts["probe_interval"].items()
     )
     match = _paper_match(alts)
@@ -759,12 +452,12 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
         steps_text = (
             f"With {steps['probe_steps']} instead of {steps['probe_steps_default']} fixed probe "
             f"steps (segments {steps['segments'][0]}-{steps['segments'][-1]}), the distal maximum is "
-            f"{_fmt(steps.get('distal_max_abs_pct'), '%')}, and the step count moves the distal "
-            f"stiffness by up to {_fmt(steps.get('distal_max_abs_step_effect_baseline_pct'), '%')} at "
+            f"{fmt(steps.get('distal_max_abs_pct'), '%')}, and the step count moves the distal "
+            f"stiffness by up to {fmt(steps.get('distal_max_abs_step_effect_baseline_pct'), '%')} at "
             f"{paper['baseline_force_n']:g} N and "
-            f"{_fmt(steps.get('distal_max_abs_step_effect_large_pct'), '%')} at "
+            f"{fmt(steps.get('distal_max_abs_step_effect_large_pct'), '%')} at "
             f"{paper['large_force_n']:g} N, against "
-            f"{_fmt(steps.get('proximal_max_abs_step_effect_large_pct'), '%')} at segment "
+            f"{fmt(steps.get('proximal_max_abs_step_effect_large_pct'), '%')} at segment "
             f"{steps['segments'][0]}: the tip's numbers at this interval are not converged in the "
             "probe's time step. ")
     why = (
@@ -778,9 +471,9 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
     )
     rows.append(Comparison(
         "Fig. 13", "largest |change| of tangential stiffness, 0.1 N vs 0.01 N, segments 1-15 (%)",
-        "< 1 %", _fmt(prox, "%"), prox, prox_ok if prox is not None else None,
+        "< 1 %", fmt(prox, "%"), prox, prox_ok if prox is not None else None,
         "" if prox_ok else (
-            f"{_fmt(prox, '%')} against the paper's < 1 % ({_fmt(prox - 1.0 if prox else None)} "
+            f"{fmt(prox, '%')} against the paper's < 1 % ({fmt(prox - 1.0 if prox else None)} "
             f"points above), at segment {f13['proximal_argmax_segment']}; segments below 1 %: "
             f"{_below(f13, paper['proximal_max_change_pct'])}. " + why),
     ))
@@ -789,9 +482,9 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
         dist_ok = abs(ratio - 1.0) <= DISTAL_AGREEMENT_RTOL
         rows.append(Comparison(
             "Fig. 13", "largest |change| of tangential stiffness, 0.1 N vs 0.01 N, segments 16-20 (%)",
-            "up to 41 %", _fmt(dist, "%"), dist, dist_ok,
+            "up to 41 %", fmt(dist, "%"), dist, dist_ok,
             "" if dist_ok else (
-                f"{_fmt(dist, '%')} against the paper's 41 % ({_fmt(dist - 41.0)} points; agreement "
+                f"{fmt(dist, '%')} against the paper's 41 % ({fmt(dist - 41.0)} points; agreement "
                 f"taken as within {DISTAL_AGREEMENT_RTOL:.0%} of it), at segment "
                 f"{f13['distal_argmax_segment']}. " + why),
         ))
@@ -804,8 +497,8 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
             "Sec. VI", f"largest swept probe force within {TRUST_PCT:g} % of the exact F -> 0 limit, "
             f"{label} (N)",
             "0.1 N suffices for segments 1-15; a smaller force is needed near the tip",
-            _fmt(f_ok, "N"), f_ok, None,
-            (f"error convergence order in F: {_fmt(t['convergence_order_in_force'])} (opposite-pair "
+            fmt(f_ok, "N"), f_ok, None,
+            (f"error convergence order in F: {fmt(t['convergence_order_in_force'])} (opposite-pair "
              "directions cancel the even terms: order 2 expected)") if sweep["exact_limit_computed"]
             else "the exact limit was not computed in this run (--quick)",
         ))
@@ -814,11 +507,11 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
         rows.append(Comparison(
             "Sec. VI", f"largest |change| of tangential stiffness over the probe intervals "
             f"{', '.join(iv)} against 2 ms, at 0.01 N, {label} (%)",
-            "interval not stated", _fmt(big, "%"), big, None,
+            "interval not stated", fmt(big, "%"), big, None,
             "the quantity itself depends on dt_probe (a definition, not an estimator error); with "
             "the default static pressure (StaticPressureLoad.WITH_EXTERNAL) the estimate scales "
             "roughly as 1/dt_probe; configuration-only: "
-            + ", ".join(f"{k}: {_fmt(v, '%')}" for k, v in t.get("max_abs_interval_change_pct_alt", {}).items()),
+            + ", ".join(f"{k}: {fmt(v, '%')}" for k, v in t.get("max_abs_interval_change_pct_alt", {}).items()),
         ))
     return tuple(rows)
 
@@ -831,122 +524,74 @@ def _end_state_digest(reaching: xr.Dataset) -> str:
     return digest.hexdigest()
 
 
-def robustness_config(reaching: xr.Dataset, settings: RobustnessSettings, quick: bool) -> dict:
-    """The JSON-able dict that identifies a robustness result on disk."""
-    return {
-        "study": {
-            "name": "robustness", "quick": bool(quick),
-            "forces_n": [float(f) for f in settings.forces_n],
-            "probe_intervals_s": [float(t) for t in settings.intervals_s],
-            "baseline_force_n": float(settings.baseline_force_n),
-            "large_force_n": float(settings.large_force_n),
-            "baseline_interval_s": float(settings.baseline_interval_s),
-            "probe_directions": DEFAULT_DIRECTIONS,
-            "steps_check_factor": int(settings.steps_check_factor),
-            "interval_forces_n": ("all" if settings.interval_forces_n is None
-                                  else [float(f) for f in settings.interval_forces_n]),
-            "linear": settings.linear.value,
-        },
-        "reaching": {
-            "config_toml": str(reaching.attrs.get("config_toml", "")),
-            "end_state_sha256": _end_state_digest(reaching),
-            "time_s": float(reaching["time"].values[-1]),
-            "probe_steps": int(reaching.attrs.get("probe_steps", 16)),
-            "probe_force_split": str(reaching.attrs.get("probe_force_split", ForceSplit.EACH.value)),
-        },
-    }
+def run_robustness(reaching: xr.Dataset, settings: RobustnessStudyConfig, *,
+                   progress: bool = True) -> xr.Dataset:
+    """Probe the reach's end state over the sweep of ``settings`` (``[study.robustness]``)."""
+    model, state, activation, time_s = reaching_end_state(reaching)
+    sites = np.arange(model.n_sites)
+    sweep = probe_sweep(model, state, activation, sites, settings.forces_n, settings.intervals_s,
+                        pairs=probed_pairs(settings), linear=linear_intervals(settings),
+                        progress=progress)
+    check, check_steps = None, settings.steps_check_factor * model.probe_steps
+    if check_steps:
+        fine = OctopusArmModel(model.params, probe_steps=check_steps, force_split=model.force_split)
+        check = probe_sweep(fine, state, activation, steps_check_sites(model.n_sites),
+                            [settings.baseline_force_n, settings.large_force_n],
+                            [settings.baseline_interval_s], linear=False, progress=progress)
+    return robustness_dataset(model, sweep, settings, time_s, check, check_steps)
 
 
-def run_robustness_study(
-    out_dir,
-    *,
-    quick: bool = False,
-    force: bool = False,
-    progress: bool = True,
-    reaching_dataset: xr.Dataset | str | os.PathLike | None = None,
-    settings: RobustnessSettings | None = None,
-    figures: bool = True,
-) -> StudyOutput:
-    """The robustness study into ``out_dir``: robustness.nc, Figure 13, the sweep figure, the summary.
+class RobustnessStudy(AbstractStudy):
+    """Section VI: the tangential stiffness at 0.1 N against 0.01 N per segment (Fig. 13), and
+    the force and probe-interval sweeps."""
 
-    ``reaching_dataset``: the reaching study's Dataset (or the path of its
-    reaching.nc) whose last time is probed; None runs (or reuses)
-    :func:`~octoarm.experiments.reaching.run_reaching_study` into
-    ``out_dir`` with the same ``quick`` (``force`` applies to robustness.nc
-    only). ``settings``: the sweep (default
-    :meth:`RobustnessSettings.default`). A robustness.nc already written by
-    this code from the same reaching end state and sweep is reused
-    (``force`` recomputes). Probe forces are in N, intervals in s; results
-    in N/m and %. ``figures=False`` skips the two PNGs.
-    """
-    out = Path(out_dir)
-    if reaching_dataset is None:
-        from octoarm.experiments.reaching import run_reaching_study
+    entry = registry_entry("robustness")
 
-        reaching_dataset = read_dataset(
-            run_reaching_study(out, quick=quick, progress=progress, figures=False).dataset_path)
-    elif isinstance(reaching_dataset, (str, os.PathLike)):
-        if not Path(reaching_dataset).is_file():
-            raise FileNotFoundError(f"reaching dataset {reaching_dataset} does not exist")
-        reaching_dataset = read_dataset(reaching_dataset)
-    elif not isinstance(reaching_dataset, xr.Dataset):
-        raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
-                         f"{type(reaching_dataset).__name__}")
-    _check_reaching(reaching_dataset)
-    settings = settings if settings is not None else RobustnessSettings.default(quick)
-    # as common.reuse_or_compute: a result is reused only by the code that computed it
-    config = {**robustness_config(reaching_dataset, settings, quick), "code_version": code_version()}
-    path = out / "robustness.nc"
-    reused = not force and holds_config(path, config)
-    if reused:
-        ds = read_dataset(path)
-    else:
-        model, state, activation, time_s = reaching_end_state(reaching_dataset)
-        sites = np.arange(model.n_sites)
-        sweep = probe_sweep(model, state, activation, sites, settings.forces_n,
-                            settings.intervals_s, pairs=settings.pairs(),
-                            linear=settings.linear_intervals(), progress=progress)
-        check, check_steps = None, settings.steps_check_factor * model.probe_steps
-        if check_steps:
-            fine = OctopusArmModel(model.params, probe_steps=check_steps,
-                                   force_split=model.force_split)
-            check = probe_sweep(fine, state, activation, steps_check_sites(model.n_sites),
-                                [settings.baseline_force_n, settings.large_force_n],
-                                [settings.baseline_interval_s], linear=False, progress=progress)
-        result = robustness_dataset(model, sweep, settings, time_s, check, check_steps)
-        # the same atomic write as common.reuse_or_compute; NaN allowed only where probes went
-        # unstable or pairs were not probed (otherwise every value must be finite)
-        any_unstable = bool(np.any(sweep.unstable) or np.any(sweep.linear_unstable)
-                            or not np.all(sweep.probed)
-                            or not np.all(settings.linear_intervals())
-                            or (check is not None and np.any(check.unstable)))
-        allow = [n for n in result.data_vars if n.startswith(NAN_VARIABLES)] if any_unstable else []
-        write_dataset(result, path, config, allow_nonfinite=allow)
-        ds = read_dataset(path)
-    summary = robustness_summary(ds)
-    comparisons = robustness_comparisons(summary)
-    write_summary(out, "robustness", summary, comparisons)
-    figs = {}
-    if figures:
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict:
+        reaching = inputs.reaching
+        check_reaching_dataset(reaching)
+        return {
+            "study": {"robustness": cfg.to_dict(study=self.name)["study"]["robustness"]},
+            "reaching": {
+                "config_toml": str(reaching.attrs.get("config_toml", "")),
+                "end_state_sha256": _end_state_digest(reaching),
+                "time_s": float(reaching["time"].values[-1]),
+            },
+        }
+
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        return run_robustness(inputs.reaching, cfg.study.robustness, progress=progress)
+
+    def nonfinite_variables(self, ds: xr.Dataset) -> list[str]:
+        # NaN is allowed only where probes went unstable or pairs (or limits) were not computed
+        gaps = (bool(ds["unstable"].any()) or bool(ds["linear_unstable"].any())
+                or not bool(ds["probed"].all())
+                or not bool(np.isfinite(ds["K_linear"].values).all())
+                or ("unstable_steps_check" in ds and bool(ds["unstable_steps_check"].any())))
+        return [n for n in ds.data_vars if n.startswith(NAN_VARIABLES)] if gaps else []
+
+    def summarise(self, ds: xr.Dataset, extra) -> dict:
+        return robustness_summary(ds)
+
+    def comparisons(self, summary) -> tuple[Comparison, ...]:
+        return robustness_comparisons(summary)
+
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot import robustness as rplot
 
-        figs = {
+        return {
             "fig13": rplot.figure13(ds, out / "fig13_robustness.png"),
             "sweep": rplot.sweep_figure(ds, out / "fig_robustness_sweep.png"),
         }
-    return StudyOutput("robustness", path, figs, summary, comparisons, reused)
 
 
 __all__ = [
     "PAPER_ROBUSTNESS",
-    "LinearLimit",
-    "ProbeSweep",
-    "RobustnessSettings",
-    "percent_change",
-    "probe_sweep",
+    "RobustnessStudy",
+    "probed_pairs",
     "reaching_end_state",
     "robustness_comparisons",
     "robustness_dataset",
     "robustness_summary",
-    "run_robustness_study",
+    "run_robustness",
 ]

@@ -34,7 +34,6 @@ Outputs in ``out_dir``: ``theory.nc``, ``fig11_theory_vs_simulation.png``,
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +43,17 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from octoarm.experiments.common import Comparison, StudyOutput, reuse_or_compute, write_summary
-from octoarm.io.config import SECTIONS, SimulationConfig, build_params, parse_config
-from octoarm.io.netcdf import read_config, read_dataset
+from octoarm.experiments.common import (
+    AbstractStudy,
+    Comparison,
+    StudyInputs,
+    check_reaching_dataset,
+    pct,
+    reaching_config_of,
+)
+from octoarm.experiments.registry import entry as registry_entry
+from octoarm.io.config import Config, build_params
+from octoarm.io.netcdf import read_config
 from octoarm.model.layout import n_muscles
 from octoarm.model.params import ArmParams, StaticPressureLoad
 from octoarm.theory import segment_springs as sp
@@ -92,22 +99,13 @@ REQUIRED_REACHING_VARIABLES = ("positions", "activations", "tangential_stiffness
 
 
 def _reaching_params(ds: xr.Dataset) -> ArmParams:
-    """The arm of a reaching dataset, rebuilt from the model sections of its stored configuration.
-
-    (The study's own entries, ``study`` and ``code_version``, are not model configuration.)
-    """
-    cfg = {k: v for k, v in read_config(ds).items() if k in SECTIONS}
-    return build_params(parse_config(cfg))
+    """The arm of a reaching dataset, rebuilt from its stored configuration."""
+    return build_params(reaching_config_of(ds))
 
 
 def _check_reaching(ds: xr.Dataset) -> None:
-    missing = [v for v in REQUIRED_REACHING_VARIABLES if v not in ds]
-    if missing:
-        raise ValueError(f"reaching dataset lacks the variable(s) {missing}: write it with "
-                         "octoarm.experiments.reaching.run_reaching_study")
-    for key in ("config_toml", "static_pressure_load", "static_pressure_load_alt"):
-        if key not in ds.attrs:
-            raise ValueError(f"reaching dataset lacks the attribute {key!r}")
+    check_reaching_dataset(ds, REQUIRED_REACHING_VARIABLES,
+                           ("config_toml", "static_pressure_load", "static_pressure_load_alt"))
 
 
 def simulated_variants(ds: xr.Dataset) -> dict[StaticPressureLoad, str]:
@@ -344,7 +342,7 @@ def theory_summary(ds: xr.Dataset) -> dict[str, Any]:
     }
 
 
-def _pct(v) -> str:
+def pct(v) -> str:
     return "n/a" if v is None else f"{v:.3g} %"
 
 
@@ -395,7 +393,7 @@ def theory_comparisons(summary: dict[str, Any]) -> tuple[Comparison, ...]:
     rows.append(Comparison(
         "Fig. 11", "tangential stiffness along the arm at the end of reaching, analytic vs "
         f"probed: MAPE of the best of the four models ({best}) (%)",
-        "agree well", _pct(best_v), best_v, ok,
+        "agree well", pct(best_v), best_v, ok,
         "" if ok else (
             f"MAPE {best_v:.3g} % against the configuration-only probe ({other[best]:.3g} % against "
             f"the with-external one); prediction/simulation is {ratio[0]:.3g} at the first site, "
@@ -432,79 +430,57 @@ def theory_comparisons(summary: dict[str, Any]) -> tuple[Comparison, ...]:
     for m in sp.PAPER_MODELS:
         rows.append(Comparison(
             "Fig. 12", f"MAPE of the {m.value.replace('_', ' ')} model (%)",
-            PAPER_THEORY["fig12_values"], f"{_pct(mape[m.value])} (with-external probe "
-            f"{_pct(other[m.value])})", mape[m.value], None,
+            PAPER_THEORY["fig12_values"], f"{pct(mape[m.value])} (with-external probe "
+            f"{pct(other[m.value])})", mape[m.value], None,
         ))
     return tuple(rows)
 
 
-# --------------------------------------------------------------------------- runner
+# --------------------------------------------------------------------------- the study
 
 
-def _load_reaching(reaching_dataset) -> xr.Dataset:
-    if isinstance(reaching_dataset, xr.Dataset):
-        return reaching_dataset
-    if isinstance(reaching_dataset, (str, os.PathLike)):
-        path = Path(reaching_dataset)
-        if not path.is_file():
-            raise FileNotFoundError(f"reaching dataset {path} does not exist")
-        return read_dataset(path)
-    raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
-                     f"{type(reaching_dataset).__name__}")
+class TheoryStudy(AbstractStudy):
+    """Section V-B: the analytic models against the simulated stiffness at the end of reaching."""
 
+    entry = registry_entry("theory")
 
-def run_theory_study(
-    out_dir,
-    *,
-    quick: bool = False,
-    force: bool = False,
-    progress: bool = True,
-    reaching_dataset=None,
-    config: SimulationConfig | None = None,
-) -> StudyOutput:
-    """The theory study into ``out_dir``: theory.nc, Figures 11 and 12, the summary JSON.
+    def _time_index(self, cfg: Config, reaching: xr.Dataset) -> int:
+        index = cfg.study.theory.time_index
+        n_t = reaching.sizes["time"]
+        if not -n_t <= index < n_t:
+            raise ValueError(f"study.theory.time_index = {index}: the reaching dataset has "
+                             f"{n_t} times")
+        return index % n_t
 
-    ``reaching_dataset``: the reaching study's Dataset (or the path of its
-    ``reaching.nc``); None runs (or reuses) the reaching study in ``out_dir``
-    (:func:`octoarm.experiments.reaching.run_reaching_study` with ``quick``,
-    ``progress`` and ``config``, no figures). ``theory.nc`` is reused when
-    it was written from the same reaching configuration and data (their
-    SHA-256 are in its configuration) and the same ``quick``; ``force``
-    recomputes it (and the reaching study, when this call runs it).
-    """
-    from octoarm.plot import theory as tplot
+    def identity(self, cfg: Config, inputs: StudyInputs) -> dict:
+        reaching = inputs.reaching
+        _check_reaching(reaching)
+        time_index = self._time_index(cfg, reaching)
+        hashes = reaching_identity(reaching, time_index)
+        return {
+            "study": {"theory": cfg.to_dict(study=self.name).get("study", {}).get("theory", {})},
+            "theory": {
+                "time_s": float(reaching["time"].values[time_index]),
+                "reaching_config_sha256": hashes["config_sha256"],
+                "reaching_data_sha256": hashes["data_sha256"],
+                **{f"mapping_{k}": v.value for k, v in DEFAULT_MAPPING.items()},
+            },
+            "reaching": read_config(reaching),
+        }
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if reaching_dataset is None:
-        from octoarm.experiments.reaching import run_reaching_study
+    def compute(self, cfg: Config, inputs: StudyInputs, *, progress: bool) -> xr.Dataset:
+        return theory_dataset(inputs.reaching, self._time_index(cfg, inputs.reaching))
 
-        reaching_out = run_reaching_study(out, quick=quick, force=force, progress=progress,
-                                          config=config, figures=False)
-        reaching = read_dataset(reaching_out.dataset_path)
-    else:
-        reaching = _load_reaching(reaching_dataset)
-    _check_reaching(reaching)
-    time_index = reaching.sizes["time"] - 1
-    identity = reaching_identity(reaching, time_index)
-    study_config = {
-        "study": {
-            "name": "theory",
-            "quick": bool(quick),
-            "time_s": float(reaching["time"].values[time_index]),
-            "reaching_config_sha256": identity["config_sha256"],
-            "reaching_data_sha256": identity["data_sha256"],
-            **{f"mapping_{k}": v.value for k, v in DEFAULT_MAPPING.items()},
-        },
-        "reaching": read_config(reaching),
-    }
-    ds, reused = reuse_or_compute(out / "theory.nc", study_config,
-                                  lambda: theory_dataset(reaching, time_index), force=force)
-    summary = theory_summary(ds)
-    comparisons = theory_comparisons(summary)
-    write_summary(out, "theory", summary, comparisons)
-    figs = {
-        "fig11": tplot.figure11(ds, out / "fig11_theory_vs_simulation.png"),
-        "fig12": tplot.figure12(ds, out / "fig12_model_errors.png"),
-    }
-    return StudyOutput("theory", out / "theory.nc", figs, summary, comparisons, reused)
+    def summarise(self, ds: xr.Dataset, extra) -> dict:
+        return theory_summary(ds)
+
+    def comparisons(self, summary) -> tuple[Comparison, ...]:
+        return theory_comparisons(summary)
+
+    def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
+        from octoarm.plot import theory as tplot
+
+        return {
+            "fig11": tplot.figure11(ds, out / "fig11_theory_vs_simulation.png"),
+            "fig12": tplot.figure12(ds, out / "fig12_model_errors.png"),
+        }

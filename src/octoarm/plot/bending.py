@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from octoarm.experiments.bending import interior_sites
+from octoarm.stiffness.sites import interior_sites
 from octoarm.plot.arm import arm_limits_mm, draw_arm
 from octoarm.plot.stiffness import _figure, _save, draw_ellipses
 

@@ -1,4 +1,4 @@
-"""Figure of the probe-interval study (issue 5), from its Dataset.
+"""Figure of the probe-interval study, from its Dataset.
 
 :func:`figure_probe_interval`: one column per case (states of the reach and
 the bent arm), rows tangential stiffness, ellipse size and orientation of

@@ -67,19 +67,30 @@ def _agree(value) -> str:
     return '<td class="yes">yes</td>' if value else '<td class="no">no</td>'
 
 
-def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, str]]:
-    """Every gap-filling choice (MODEL.md 12 and octoarm's own) with the value used: (item, gap, value)."""
-    from octoarm.experiments.bending import BendingSettings
-    from octoarm.experiments.reaching import REACHING_DEFAULT_CONFIG
-    from octoarm.io.config import build_run, parse_config
-    from octoarm.stiffness.probe import ProbeSettings
+def _config_of(outputs: Mapping[str, StudyOutput], study: str, packaged: str):
+    """The resolved configuration a study ran with, or (not run) its packaged one."""
+    from octoarm.io.config import packaged_config, parse_config
 
-    params, _, schedule, _ = build_run(parse_config(REACHING_DEFAULT_CONFIG))
+    out = outputs.get(study)
+    if out is not None and out.config is not None:
+        return out.config
+    return parse_config(packaged_config(packaged))
+
+
+def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, str]]:
+    """Every gap-filling choice (MODEL.md 12 and octoarm's own) with the value the run used:
+    (item, gap, value), read from the studies' resolved configurations."""
+    from octoarm.io.config import build_params
+
+    cfg = _config_of(outputs, "reaching", "reaching")
+    bend_cfg = _config_of(outputs, "bending", "bending")
+    params = build_params(cfg)
     law = params.muscle_law
-    probe = ProbeSettings()
-    bend = BendingSettings()
-    wave = REACHING_DEFAULT_CONFIG["activation"]
-    posture = REACHING_DEFAULT_CONFIG["initial"]
+    probe = cfg.probe
+    bend = bend_cfg.study.bending
+    wave = cfg.activation.model_dump()
+    posture = cfg.initial.model_dump()
+    bend_arm = bend_cfg.arm
     rows = [
         ("12.1 force-length curves f_a, f_p", "data-driven curves in paper I, not readable",
          f"{type(getattr(law, 'curves', law)).__name__} (MODEL.md 4.5 placeholder)"),
@@ -90,24 +101,30 @@ def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, st
          "one per boundary, tributary area l w"),
         ("12.4 reaching activation", "groups, amplitude, sigmoid width, sustain",
          (f"all groups, a_max {wave['a_max']}, tau {wave['tau_s']} s, travel time "
-         f"{wave['travel_time_s']} s, sustained")),
+         f"{wave['travel_time_s']} s, sustained") if wave["kind"] == "wave"
+         else f"{wave['kind']} activation"),
         ("12.5 initial bent posture", "not readable",
          (f"straight {posture['straight_length_m']} m, arc radius {posture['radius_m']} m through "
-         f"{posture['bend_angle_deg']} deg, projected onto the constraint")),
+         f"{posture['bend_angle_deg']} deg, projected onto the constraint")
+         if posture["posture"] == "bent" else "the straight rest arm"),
         ("12.6 drift control and integrator", "not stated",
          (f"Baumgarte zeta {float(params.baumgarte_zeta)}, omega {float(params.baumgarte_omega)} rad/s; "
-         "Rodas4 with exact Jacobian, rtol 1e-6 (quick: 1e-4)")),
+         f"Rodas4 with exact Jacobian, rtol {cfg.simulation.rtol:g}, step ceiling "
+         f"{cfg.simulation.max_step_s:g} s")),
         ("12.7 base", "not stated", "clamped (both base nodes)" if params.clamp_base else "free"),
         ("12.8 pressure units and C", "", "C = G^T, p in N/m, P = p / d_k in Pa"),
         ("12.9 depth of a tapered segment", "", "d_k = V_k / A_k0 (frustum volumes)"),
         ("12.10 taper law", "only the end widths", "linear"),
-        ("12.11 muscle damping", "only f_v known", f"no passive damping (c_visc {float(law.c_visc)})"),
-        ("12.12 f_v sign and kinks", "", f"v* > 0 lengthening; kinks smoothed over {float(law.fv_smoothing)}"),
+        ("12.11 muscle damping", "only f_v known", f"passive damping c_visc {float(getattr(law, 'c_visc', 0.0))}"),
+        ("12.12 f_v sign and kinks", "", f"v* > 0 lengthening; kinks smoothed over {float(getattr(law, 'fv_smoothing', 0.0))}"),
         ("12.13 rest/optimal ratio", "per group not stated", "0.8 for every muscle"),
         ("12.14 segment count", "", f"N = {params.n_segments}"),
         ("12.15 bend point", "", ("adjacent orientations differing by more than 45 deg; region nearest "
          "the activation front")),
-        ("12.16 bending-arm size", "not given", "square segments w = l = L/N = 12 mm"),
+        ("12.16 bending-arm size", "not given",
+         f"{bend_arm.shape.value} segments, N = {bend_arm.n_segments}, L = {bend_arm.length_m} m"
+         + (f", w = l = L/N = {bend_arm.length_m / bend_arm.n_segments * 1e3:.3g} mm"
+            if bend_arm.shape.value == "square" else "")),
         ("12.17 orientation of the plane", "not known", (f"vertical plane, gravity {float(params.gravity)} "
          "m/s^2 along -y, base segment along +x")),
         ("12.18 masses of the bending arm", "", "V_k = w^2 l, 1/4 per corner"),
@@ -115,8 +132,11 @@ def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, st
          (f"{params.static_pressure_load.value} (the probe force enters the static pressure; the "
          "configuration-only alternative is stored as *_alt)")),
         ("octoarm: probe interval", "not stated by the paper",
-         f"{float(probe.duration_s) * 1e3:g} ms in 16 fixed Rodas4 steps (see the probe-interval study)"),
-        ("octoarm: probe force split", "'applied to both nodes'", "F_ext on each of the two nodes"),
+         f"{probe.interval_s * 1e3:g} ms in {probe.steps} fixed Rodas4 steps, F_ext "
+         f"{probe.force_n:g} N in {probe.n_directions} directions (see the probe-interval study)"),
+        ("octoarm: probe force split", "'applied to both nodes'",
+         "F_ext on each of the two nodes" if probe.force_split.value == "each"
+         else "F_ext / 2 on each of the two nodes"),
         ("octoarm: bending activation level", "only the ratio a_D / a_V given",
          (f"{bend.level.value}: mean longitudinal activation {bend.longitudinal_reference}, "
          f"transverse {bend.transverse}")),
@@ -124,15 +144,15 @@ def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, st
          ("static equilibrium by Newton continuation, checked by simulation (speeds < 1e-6 m/s) and "
          "linear stability")),
     ]
-    del schedule
     return rows
 
 
 def _interval_note(outputs: Mapping[str, StudyOutput]) -> str:
     pi = outputs.get("probe_interval")
-    text = ("The paper does not state its probe interval. octoarm uses dt_probe = 2 ms "
-            "(ProbeSettings.duration_s): short against the 1 s motion, long against the 16 "
-            "fixed Rodas4 steps that resolve it.")
+    probe = _config_of(outputs, "reaching", "reaching").probe
+    text = (f"The paper does not state its probe interval. This run uses dt_probe = "
+            f"{probe.interval_s * 1e3:g} ms ([probe] interval_s): short against the 1 s motion, "
+            f"long against the {probe.steps} fixed Rodas4 steps that resolve it.")
     if pi is None:
         text += (" The probe-interval study, which measures how the estimate depends on it, was not "
                  "run here (it runs in the full reproduction, or with --studies all).")
