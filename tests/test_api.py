@@ -82,3 +82,24 @@ def test_registry_names_and_lookup():
         study = get_study(e.name)
         assert study.name == e.name and study.file_name == f"{e.name}.nc"
         assert study.needs_reaching == (e.name in ("theory", "robustness", "probe_interval"))
+
+
+def test_code_version_follows_the_computing_code_only(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    import octoarm
+    from octoarm.experiments.common import code_version
+
+    root = tmp_path / "octoarm"
+    shutil.copytree(Path(octoarm.__file__).parent, root,
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    before = code_version(root)
+    for edit in ("report/html.py", "plot/stiffness.py", "cli.py", "experiments/reproduce.py"):
+        (root / edit).write_text((root / edit).read_text() + "\n# a comment\n")
+        assert code_version(root) == before, edit  # figures, report, CLI: results are kept
+    for edit in ("model/forces.py", "stiffness/fit.py", "experiments/reaching.py", "io/config.py"):
+        (root / edit).write_text((root / edit).read_text() + "\n# a comment\n")
+        changed = code_version(root)
+        assert changed != before, edit  # the code that computes: results are recomputed
+        before = changed

@@ -220,18 +220,31 @@ def study_config(study: AbstractStudy, config: ConfigLike = None, *, quick: bool
 # --------------------------------------------------------------------------- reuse
 
 
-def code_version() -> str:
-    """octoarm's version plus a hash of its Python sources: any change of the code changes it.
+#: The code a result depends on (package-relative): the physics, the stiffness engine, the
+#: theory, the configuration and file layers and the studies' computations. Figures, the report,
+#: the command line and reproduce's scheduling are left out: changing them keeps every result.
+COMPUTING_CODE = ("model", "sim", "stiffness", "theory", "io", "batching.py", "runtime.py",
+                  "experiments")
+#: Files inside COMPUTING_CODE that compute nothing a result holds.
+NOT_COMPUTING = ("experiments/reproduce.py", "experiments/registry.py")
+
+
+def code_version(root: Path | None = None) -> str:
+    """octoarm's version plus a hash of the code that computes results (:data:`COMPUTING_CODE`).
 
     Stored with every study result, so a result is reused only by the code
-    that computed it.
+    that computed it; a change of the figures, the report or the command line
+    keeps it. ``root``: the package folder (default: this installation's).
     """
     import octoarm
 
-    root = Path(octoarm.__file__).resolve().parent
+    root = Path(octoarm.__file__).resolve().parent if root is None else Path(root)
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
-        digest.update(str(path.relative_to(root)).encode())
+        rel = path.relative_to(root).as_posix()
+        if rel.split("/")[0] not in COMPUTING_CODE or rel in NOT_COMPUTING:
+            continue
+        digest.update(rel.encode())
         digest.update(path.read_bytes())
     return f"{octoarm.__version__}+{digest.hexdigest()[:12]}"
 
