@@ -156,11 +156,28 @@ def _check_nonnegative(name: str, value: float) -> float:
     return float(value)
 
 
+def _check_override(name: str, value, shapes: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """A user's override array as float64, of one of ``shapes``, every entry finite and > 0."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape not in shapes:
+        wanted = " or ".join(str(s) for s in shapes)
+        raise ValueError(f"{name} must have shape {wanted}, got shape {arr.shape}")
+    flat = arr.ravel()
+    bad = np.flatnonzero(~(np.isfinite(flat) & (flat > 0)))
+    if bad.size:
+        index = np.unravel_index(bad[0], arr.shape)
+        where = index[0] if arr.ndim == 1 else index
+        raise ValueError(f"every entry of {name} must be finite and > 0; entry {where} is {flat[bad[0]]}")
+    return arr
+
+
 def build_arm(
     widths: np.ndarray,
     segment_lengths: np.ndarray,
     volumes: np.ndarray,
     *,
+    node_mass_kg: np.ndarray | None = None,
+    muscle_area_m2: np.ndarray | None = None,
     muscle_law: MuscleLaw | None = None,
     rest_over_optimal: float = 0.8,
     rho_arm: float = 1042.0,
@@ -182,6 +199,15 @@ def build_arm(
     w_i (l_(i-1) + l_i) / 2 (MODEL.md 4.4). Rest lengths: the muscles'
     lengths in the rest shape (longitudinal sqrt(l_k^2 + ((w_(k+1) - w_k)/2)^2),
     transverse w_i); optimal lengths l_r / ``rest_over_optimal``.
+
+    Overrides, for matching another implementation (e.g. the RL-benchmark
+    arm): ``node_mass_kg`` replaces the masses, either per boundary (N+1,)
+    (both nodes of a boundary alike) or per node (N+1, 2) [boundary, side];
+    ``muscle_area_m2`` (3N+1,) replaces the cross-sections, in the muscle
+    order of :mod:`octoarm.model.layout`. Every entry must be finite and > 0.
+    A node's buoyancy follows its mass: it displaces m / rho_arm of water
+    (MODEL.md 6.1), so its net weight stays (rho_arm - rho_sea)(m/rho_arm) g.
+    Default ``None``: the masses and areas above.
     """
     widths = np.asarray(widths, dtype=np.float64)
     lengths = np.asarray(segment_lengths, dtype=np.float64)
@@ -221,6 +247,10 @@ def build_arm(
     node_mass_b[:-1] += seg_mass / 4
     node_mass_b[1:] += seg_mass / 4
     node_mass = np.repeat(node_mass_b[:, None], 2, axis=1)
+    if node_mass_kg is not None:
+        node_mass = _check_override("node_mass_kg", node_mass_kg, ((n + 1,), (n + 1, 2)))
+        if node_mass.ndim == 1:
+            node_mass = np.repeat(node_mass[:, None], 2, axis=1)
 
     long_area = volumes / (2 * lengths)
     tributary = np.zeros(n + 1)
@@ -228,6 +258,8 @@ def build_arm(
     tributary[1:] += lengths / 2
     trans_area = widths * tributary
     muscle_area = np.concatenate([long_area, long_area, trans_area])
+    if muscle_area_m2 is not None:
+        muscle_area = _check_override("muscle_area_m2", muscle_area_m2, ((3 * n + 1,),))
     # rest length = the muscle's length in the rest shape (MODEL.md 4.4), so that
     # lambda = rest_over_optimal exactly at rest; on a tapered arm the sides slope
     # and the longitudinal rest length is sqrt(l^2 + (dw/2)^2), not l.
