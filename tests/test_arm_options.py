@@ -185,3 +185,124 @@ def test_overrides_agree_with_the_numpy_reference_force_by_force():
     acc = acceleration(params, jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(act), jnp.asarray(ext))
     scale = np.abs(acc_ref).max()
     np.testing.assert_allclose(np.asarray(acc) / scale, acc_ref / scale, atol=FORCE_RTOL)
+
+
+# ----------------------------------------------------------------------------- damping per group
+
+#: (ventral longitudinal, dorsal longitudinal, transverse) coefficients, all distinct
+GROUP_C_VISC = (0.7, 2.0, 5.0)
+GROUP_LINEAR_DAMPING = (3.0, 9.0, 20.0)  # N s/m^2
+
+
+def _group_of_each_muscle(n):
+    return np.concatenate([np.zeros(n, int), np.ones(n, int), np.full(n + 1, 2)])
+
+
+def _damping_tension(law, n=3, seed=3):
+    arm = tapered_arm(n, 0.036, width_tip_m=0.008, muscle_law=law)
+    pos, vel, act, ext = _state(arm, seed)
+    fb = force_breakdown(arm, jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(act), jnp.asarray(ext))
+    return fb
+
+
+def test_hill_damping_of_each_group_scales_with_its_own_c_visc():
+    """Damping tension c_visc sigma_max A v* (MODEL.md 4.7) per muscle, with the group's own c.
+
+    With f_v = 1 the damping tension is that term alone, so group g's tension
+    is c_g times the tension at c = 1, and the other groups' coefficients do
+    not enter it. The f_v part (velocity_dependent) adds the same amount at
+    every c, so differences against c = 0 isolate the c_visc term.
+    """
+    from octoarm.model.muscle import HillMuscleLaw
+
+    groups = _group_of_each_muscle(3)
+    c = np.asarray(GROUP_C_VISC)
+    for fv in (False, True):
+        unit = np.asarray(_damping_tension(HillMuscleLaw(c_visc=1.0, velocity_dependent=fv))
+                          .muscles.tension_damping)
+        zero = np.asarray(_damping_tension(HillMuscleLaw(c_visc=0.0, velocity_dependent=fv))
+                          .muscles.tension_damping)
+        grouped = np.asarray(_damping_tension(HillMuscleLaw(c_visc=c, velocity_dependent=fv))
+                             .muscles.tension_damping)
+        np.testing.assert_allclose(grouped - zero, c[groups] * (unit - zero), rtol=1e-12,
+                                   atol=1e-14 * np.abs(unit).max())
+        # every muscle but the base transverse one (its two nodes at rest) is damped: the check bites
+        moving = np.abs(unit - zero) > 0
+        assert moving.sum() == moving.size - 1 and not moving[6]
+        # one group's coefficient changed alone changes that group only
+        for g in range(3):
+            only = np.where(np.arange(3) == g, c, 0.0)
+            t = np.asarray(_damping_tension(HillMuscleLaw(c_visc=only, velocity_dependent=fv))
+                           .muscles.tension_damping)
+            np.testing.assert_array_equal(t[groups != g], zero[groups != g])
+
+
+def test_linear_law_damping_of_each_group_scales_with_its_own_coefficient():
+    """F = (A / l_r)[(T_p + a T_a)(l - l_0) + alpha_0 dl/dt] (MODEL.md 4.6), alpha_0 per group.
+
+    Where the total stays above the clip at 0, the damping tension is
+    (A / l_r) alpha_0 dl/dt: linear in the group's own alpha_0.
+    """
+    from octoarm.model.muscle import LinearMuscleLaw
+
+    groups = _group_of_each_muscle(3)
+    c = np.asarray(GROUP_LINEAR_DAMPING)
+    unit = _damping_tension(LinearMuscleLaw(damping_coefficient=1.0)).muscles
+    grouped = _damping_tension(LinearMuscleLaw(damping_coefficient=c)).muscles
+    static = np.asarray(grouped.tension_static)
+    assert np.all(static > 2 * np.abs(np.asarray(grouped.tension_damping)))  # no clipping
+    # the law returns damping = clip(elastic + damping) - elastic: exact up to a few ulps of
+    # the elastic tension, hence the absolute tolerance on that scale
+    np.testing.assert_allclose(np.asarray(grouped.tension_damping),
+                               c[groups] * np.asarray(unit.tension_damping), rtol=1e-12,
+                               atol=1e-14 * static.max())
+
+
+@pytest.mark.parametrize("law_name", ["hill", "linear"])
+def test_static_force_does_not_depend_on_any_damping_coefficient(law_name):
+    """ForceBreakdown.static() (STIFFNESS.md 1) excludes every damping term, of every group."""
+    from octoarm.model.muscle import HillMuscleLaw, LinearMuscleLaw
+
+    def law(c):
+        return HillMuscleLaw(c_visc=c) if law_name == "hill" else LinearMuscleLaw(damping_coefficient=c)
+
+    ref = _damping_tension(law(np.zeros(3)))
+    for c in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 4.0, 0.0]), np.array([0.0, 0.0, 9.0]),
+              np.array(GROUP_C_VISC)):
+        fb = _damping_tension(law(c))
+        for definition in (True, False):
+            np.testing.assert_allclose(np.asarray(fb.static(definition)),
+                                       np.asarray(ref.static(definition)), rtol=0,
+                                       atol=1e-15 * float(np.abs(np.asarray(ref.static(definition))).max()))
+        assert np.abs(np.asarray(fb.muscle_damping - ref.muscle_damping)).max() > 0
+
+
+def test_scalar_damping_equals_the_same_value_for_every_group():
+    """The scalar form (the default) is the per-group form with three equal entries."""
+    from octoarm.model.muscle import HillMuscleLaw, LinearMuscleLaw
+
+    assert HillMuscleLaw().c_visc.shape == () and LinearMuscleLaw().damping_coefficient.shape == ()
+    for scalar, grouped in ((HillMuscleLaw(c_visc=0.3), HillMuscleLaw(c_visc=np.full(3, 0.3))),
+                            (LinearMuscleLaw(), LinearMuscleLaw(damping_coefficient=np.full(3, 9.0)))):
+        a = _damping_tension(scalar).muscles
+        b = _damping_tension(grouped).muscles
+        np.testing.assert_allclose(np.asarray(b.tension_damping), np.asarray(a.tension_damping),
+                                   rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"c_visc": np.ones(2)}, "c_visc"),
+        ({"c_visc": np.array([0.1, -0.1, 0.1])}, "-0.1"),
+        ({"c_visc": np.array([0.1, np.nan, 0.1])}, "nan"),
+    ],
+)
+def test_bad_group_damping_names_field_and_value(kwargs, message):
+    from octoarm.model.muscle import HillMuscleLaw, LinearMuscleLaw
+
+    with pytest.raises(ValueError, match="c_visc") as err:
+        HillMuscleLaw(**kwargs)
+    assert message in str(err.value)
+    with pytest.raises(ValueError, match="damping_coefficient"):
+        LinearMuscleLaw(damping_coefficient=kwargs["c_visc"])

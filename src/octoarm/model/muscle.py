@@ -28,6 +28,13 @@ an option::
 Every law returns the tension split into a *static* (elastic) part, a
 function of length and activation only, and a *damping* part, the rest; the
 stiffness method (STIFFNESS.md 1) uses the static part.
+
+Damping coefficients per muscle group (issue 14; the RL-benchmark arm damps
+its groups differently): ``HillMuscleLaw.c_visc`` and
+``LinearMuscleLaw.damping_coefficient`` are either one scalar for every
+muscle (the default, as before) or a (3,) array of (ventral longitudinal,
+dorsal longitudinal, transverse) values, broadcast to the muscles in the
+order of :mod:`octoarm.model.layout` (:func:`per_muscle`).
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from __future__ import annotations
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -47,6 +55,40 @@ FV_PLATEAU = 1.8  # f_v on the lengthening plateau
 def _as_f64(value) -> Array:
     """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
     return jnp.asarray(value, dtype=jnp.float64)
+
+
+#: Muscle groups in the order of a per-group (3,) coefficient, and of :mod:`octoarm.model.layout`.
+MUSCLE_GROUPS = ("ventral_longitudinal", "dorsal_longitudinal", "transverse")
+
+
+def per_muscle(value: Float[Array, ""] | Float[Array, " 3"], n_muscles: int) -> Array:
+    """A scalar or per-group (3,) coefficient as seen by each of ``n_muscles`` = 3N + 1 muscles.
+
+    A scalar is returned as it is (it broadcasts, and the arithmetic stays the
+    one of a scalar coefficient bit for bit); a (3,) array becomes (3N+1,):
+    N ventral, N dorsal longitudinal, N+1 transverse (:mod:`octoarm.model.layout`).
+    """
+    if value.ndim == 0:
+        return value
+    n = (n_muscles - 1) // 3
+    return jnp.concatenate([jnp.broadcast_to(value[0], (n,)), jnp.broadcast_to(value[1], (n,)),
+                            jnp.broadcast_to(value[2], (n + 1,))])
+
+
+def _check_group_coefficient(owner: str, name: str, value: Array) -> None:
+    """A scalar or (3,) per-group coefficient, every entry finite and >= 0 (checked when concrete)."""
+    if value.shape not in ((), (len(MUSCLE_GROUPS),)):
+        raise ValueError(
+            f"{owner}.{name} must be a scalar or one value per muscle group {MUSCLE_GROUPS}, "
+            f"shape (3,); got shape {value.shape}"
+        )
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value)
+    bad = np.flatnonzero(~(np.isfinite(arr.ravel()) & (arr.ravel() >= 0)))
+    if bad.size:
+        where = f" ({MUSCLE_GROUPS[bad[0]]})" if arr.ndim else ""
+        raise ValueError(f"{owner}.{name} must be finite and >= 0; got {arr.ravel()[bad[0]]}{where}")
 
 
 def force_velocity(vstar: Float[Array, ...], smoothing: float | Array) -> Float[Array, ...]:
@@ -221,7 +263,8 @@ class HillMuscleLaw(MuscleLaw):
     Fields: ``sigma_max`` (N/m^2, 8e4), ``v_max_per_lm`` (1/s, 10: v_max = 10 l_m
     per second), ``fv_smoothing`` (C^1 band width in v*, 0.02 [REC]),
     ``c_visc`` (optional passive damping coefficient, MODEL.md 4.7, default 0
-    [REC]: not part of the paper's model), ``curves`` (f_a, f_p),
+    [REC]: not part of the paper's model; dimensionless, a scalar or one value
+    per muscle group, see :func:`per_muscle`), ``curves`` (f_a, f_p),
     ``velocity_dependent`` (False forces f_v = 1: conservative muscles).
 
     Static tension: A sigma_max (a f_a + f_p). Damping tension:
@@ -235,6 +278,9 @@ class HillMuscleLaw(MuscleLaw):
     curves: ForceLengthCurves = PlaceholderCurves()
     velocity_dependent: bool = eqx.field(static=True, default=True)
 
+    def __check_init__(self):
+        _check_group_coefficient("HillMuscleLaw", "c_visc", self.c_visc)
+
     def tension(self, length, velocity, activation, area, optimal_length, rest_length):
         lam = length / optimal_length
         vstar = velocity / (self.v_max_per_lm * optimal_length)
@@ -246,7 +292,7 @@ class HillMuscleLaw(MuscleLaw):
             damping = f_max * active * (force_velocity(vstar, self.fv_smoothing) - 1.0)
         else:  # f_v forced to 1: conservative muscles (energy tests, MODEL.md 8)
             damping = jnp.zeros_like(static)
-        damping = damping + self.c_visc * f_max * vstar
+        damping = damping + per_muscle(self.c_visc, length.shape[0]) * f_max * vstar
         return static, damping
 
     @property
@@ -259,7 +305,8 @@ class LinearMuscleLaw(MuscleLaw):
 
     F = (A / l_r) [ (T_p + a T_a)(l - l_0) + alpha_0 dl/dt ], clipped at F >= 0,
     with l_0 = ``zero_force_fraction`` l_r. Fields in N/m^2 (T_a, T_p) and
-    N s/m^2 (alpha_0). The clip is applied to the total; the static part is
+    N s/m^2 (alpha_0; a scalar or one value per muscle group, see
+    :func:`per_muscle`). The clip is applied to the total; the static part is
     the clipped elastic term and the damping part the remainder.
     """
 
@@ -268,11 +315,15 @@ class LinearMuscleLaw(MuscleLaw):
     damping_coefficient: Array = eqx.field(converter=_as_f64, default=9.0)
     zero_force_fraction: Array = eqx.field(converter=_as_f64, default=0.8)
 
+    def __check_init__(self):
+        _check_group_coefficient("LinearMuscleLaw", "damping_coefficient", self.damping_coefficient)
+
     def tension(self, length, velocity, activation, area, optimal_length, rest_length):
         scale = area / rest_length
         stretch = length - self.zero_force_fraction * rest_length
         elastic = scale * (self.passive_modulus + activation * self.active_modulus) * stretch
-        total = jnp.maximum(elastic + scale * self.damping_coefficient * velocity, 0.0)
+        alpha = per_muscle(self.damping_coefficient, length.shape[0])
+        total = jnp.maximum(elastic + scale * alpha * velocity, 0.0)
         static = jnp.maximum(elastic, 0.0)
         return static, total - static
 
