@@ -16,8 +16,9 @@ Variables, per time unless noted:
 * ``force_<origin>`` (boundary, side, component), N: every nodal force of
   :class:`~octoarm.model.forces.ForceBreakdown` (muscle_elastic,
   muscle_damping, gravity, drag, external, pressure_static,
-  pressure_external, pressure_dynamic, pressure_baumgarte) and their sum
-  ``force_total``;
+  pressure_external, pressure_dynamic, pressure_baumgarte; with a pinned
+  base also ``force_base_<part>``, the pin's reaction, part as the pressure's)
+  and their sum ``force_total``;
 * ``p_<part>`` (segment): 2D pressures, N/m (static, external, dynamic,
   baumgarte, total); ``P_<part>``: the 3D pressures P = p / d_k, Pa (MODEL.md 5.4);
 * ``areas`` (segment, m^2), ``area_relative_error`` ((A - A_0)/A_0);
@@ -169,6 +170,11 @@ def trajectory_to_dataset(
         data[f"force_{name}"] = _var(
             NODE_DIMS, getattr(forces, name), "N", f"nodal force: {name.replace('_', ' ')}"
         )
+    if forces.base is not None:  # a pinned base's reaction (octoarm.model.base), by part
+        for part in PRESSURE_PARTS:
+            data[f"force_base_{part}"] = _var(
+                NODE_DIMS, getattr(forces.base, part), "N", f"nodal force: pinned base reaction ({part})"
+            )
     data["force_total"] = _var(NODE_DIMS, forces.total(), "N", "total nodal force")
     for part in (*PRESSURE_PARTS, "total"):
         p = np.asarray(getattr(forces, f"p_{part}"))

@@ -29,11 +29,20 @@ from jaxtyping import Array, Float
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration
 from octoarm.model.jacobian import acceleration_jacobian
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, BaseCondition
 
 
 class EquilibriumError(RuntimeError):
     """Newton's method found no static equilibrium; the message gives the residual."""
+
+
+def _require_clamped(params: ArmParams, what: str) -> None:
+    """The Newton iteration and the stability analysis hold boundary 0 fixed: a clamped base."""
+    if params.base_condition is BaseCondition.PINNED:
+        raise ValueError(
+            f"{what} supports a clamped base only (it holds boundary 0 fixed); this arm has "
+            "base_condition=BaseCondition.PINNED: simulate it to rest instead"
+        )
 
 
 class Equilibrium(eqx.Module):
@@ -86,6 +95,7 @@ def solve_equilibrium(
     moves no node by more than ``max_step_m`` (m). Raises
     :class:`EquilibriumError` naming the residual when it does not converge.
     """
+    _require_clamped(params, "solve_equilibrium")
     if not (step_tol_m > 0 and force_tol_n > 0 and max_step_m > 0 and max_iter >= 1):
         raise ValueError(
             f"tolerances must be positive (step_tol_m={step_tol_m}, force_tol_n={force_tol_n}, "
@@ -130,6 +140,7 @@ def linear_stability(params: ArmParams, positions, activation) -> float:
     linearised at (positions, 0). A value <= 0 (to round-off) means no
     growing mode; > 0 means the equilibrium is unstable.
     """
+    _require_clamped(params, "linear_stability")
     pos = jnp.asarray(positions)
     n = pos.size
     jac = np.asarray(_rest_jacobian(params, pos, jnp.asarray(activation)))

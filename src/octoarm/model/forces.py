@@ -20,6 +20,11 @@ Pressure (MODEL.md 5.4, Lagrange multipliers, C = G^T)::
 p is a 2D pressure (N/m, force per unit edge length); the 3D pressure is
 P_k = p_k / d_k (Pa). M^-1 is zero at the clamped base nodes (MODEL.md 7).
 The tridiagonal system is solved in O(N) (:func:`symmetric_tridiagonal_solve`).
+
+A pinned base (``BaseCondition.PINNED``, :mod:`octoarm.model.base`) adds the
+pin's reaction J^T mu on the base nodes (``ForceBreakdown.base``), split into
+the same four parts; its multipliers are eliminated into segment 0's row of
+the pressure system, which stays tridiagonal.
 """
 
 from __future__ import annotations
@@ -30,9 +35,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.model import base as pin
 from octoarm.model import geometry
 from octoarm.model.layout import DORSAL, VENTRAL, Y
-from octoarm.model.params import ArmParams, DragArea, DragVelocity, StaticPressureLoad
+from octoarm.model.params import (
+    ArmParams,
+    BaseCondition,
+    DragArea,
+    DragVelocity,
+    StaticPressureLoad,
+)
 
 
 class MuscleState(eqx.Module):
@@ -51,7 +63,11 @@ class MuscleState(eqx.Module):
 
 
 class ForceBreakdown(eqx.Module):
-    """Nodal forces by origin, each (N+1, 2, 2) in N, and the 2D pressures (N,) in N/m."""
+    """Nodal forces by origin, each (N+1, 2, 2) in N, and the 2D pressures (N,) in N/m.
+
+    ``base``: the pinned base's reaction by part (:class:`octoarm.model.base.BaseReaction`),
+    None unless the base is pinned.
+    """
 
     muscle_elastic: Float[Array, "N+1 2 2"]
     muscle_damping: Float[Array, "N+1 2 2"]
@@ -68,10 +84,11 @@ class ForceBreakdown(eqx.Module):
     p_baumgarte: Float[Array, " N"]
     muscles: MuscleState
     static_includes_external_pressure: bool = eqx.field(static=True, default=True)
+    base: pin.BaseReaction | None = None
 
     def total(self) -> Float[Array, "N+1 2 2"]:
         """Sum of every contribution (N): what accelerates the nodes."""
-        return (
+        f = (
             self.muscle_elastic
             + self.muscle_damping
             + self.gravity
@@ -82,6 +99,9 @@ class ForceBreakdown(eqx.Module):
             + self.pressure_dynamic
             + self.pressure_baumgarte
         )
+        if self.base is not None:
+            f = f + self.base.total()
+        return f
 
     def static(self, include_external_pressure: bool | None = None) -> Float[Array, "N+1 2 2"]:
         """Static force (N), STIFFNESS.md 1: muscle elastic + gravity + static pressure.
@@ -90,13 +110,19 @@ class ForceBreakdown(eqx.Module):
         the external force itself. Whether the pressure's response to the
         external force counts as static is ``ArmParams.static_pressure_load``
         (``include_external_pressure`` overrides it, e.g. to evaluate both
-        definitions from one breakdown).
+        definitions from one breakdown). A pinned base's reaction counts like
+        the pressure: its static part always, its response to the external
+        force with the pressure's.
         """
         if include_external_pressure is None:
             include_external_pressure = self.static_includes_external_pressure
         f = self.muscle_elastic + self.gravity + self.pressure_static
         if include_external_pressure:
             f = f + self.pressure_external
+        if self.base is not None:
+            f = f + self.base.static
+            if include_external_pressure:
+                f = f + self.base.external
         return f
 
     @property
@@ -238,10 +264,52 @@ def pressure_matrix(params: ArmParams, grads) -> tuple[Array, Array]:
     return diag, off
 
 
-def _pressure_solve(params: ArmParams, grads, rhs):
-    """Solve (G M^-1 G^T) p = rhs for several right-hand sides rhs (N, R), in O(N)."""
+def _pressure_solve(params: ArmParams, grads, rhs, base_shift=None):
+    """Solve (G M^-1 G^T) p = rhs for several right-hand sides rhs (N, R), in O(N).
+
+    ``base_shift``: a pinned base's change of S[0, 0] (m^2/kg,
+    :func:`octoarm.model.base.pressure_correction`), or None.
+    """
     diag, off = pressure_matrix(params, grads)
+    if base_shift is not None:
+        diag = diag.at[0].add(base_shift)
     return symmetric_tridiagonal_solve(diag, off, rhs)
+
+
+def pinned_pressure_system(params: ArmParams, pos, vel, grads, rhs, part_forces):
+    """A pinned base's share of the pressure system (:mod:`octoarm.model.base`).
+
+    ``rhs`` (N, 4): the four parts' right-hand sides without the pin;
+    ``part_forces`` (4,) nodal forces (N+1, 2, 2) per part (static, external,
+    dynamic, Baumgarte: the non-pressure forces each part answers). Returns
+    (the pin's system, the shift of S[0, 0], rhs with the pin's row-0 terms,
+    the parts' base forces (4, 4), the parts' beta (3, 4)).
+    """
+    system = pin.pin_system(params, pin.base_coordinates(pos), pin.base_coordinates(vel))
+    base_force = jnp.stack([pin.base_coordinates(f) for f in part_forces], axis=1)  # (4, 4)
+    zero = jnp.zeros(3, dtype=pos.dtype)
+    beta = jnp.stack([zero, zero, system.beta_dynamic, system.beta_baumgarte], axis=1)  # (3, 4)
+    g_base = jnp.concatenate([grads[0, 0], grads[0, 3]])  # segment 0's corners v_0 and d_0
+    shift, rhs0 = pin.pressure_correction(system, g_base, base_force, beta)
+    return system, shift, rhs.at[0].add(rhs0), base_force, beta
+
+
+def _pinned_reaction(system, grads, p, base_force, beta, shape) -> pin.BaseReaction:
+    """The pin's reaction J^T mu by part, given the solved pressures p (N, 4)."""
+    g_base = jnp.concatenate([grads[0, 0], grads[0, 3]])
+    mu = system.multipliers(base_force + g_base[:, None] * p[0][None, :], beta)  # (3, 4)
+    reaction = system.jac.T @ mu  # (4, 4): base coordinates by part
+
+    def nodal(r):
+        return jnp.zeros(shape, dtype=r.dtype).at[0].set(r.reshape(2, 2))
+
+    return pin.BaseReaction(
+        static=nodal(reaction[:, 0]),
+        external=nodal(reaction[:, 1]),
+        dynamic=nodal(reaction[:, 2]),
+        baumgarte=nodal(reaction[:, 3]),
+        multipliers=mu,
+    )
 
 
 def symmetric_tridiagonal_solve(diag, off, rhs):
@@ -334,7 +402,15 @@ def force_breakdown(
     ms, f_elastic, f_damping, f_gravity, f_drag, grads, rhs = unconstrained_parts(
         params, pos, vel, activation, external
     )
-    p = _pressure_solve(params, grads, rhs)
+    base_reaction = None
+    if params.base_condition is BaseCondition.PINNED:
+        parts = (f_elastic + f_gravity, external, f_damping + f_drag, jnp.zeros_like(pos))
+        system, shift, rhs, base_force, beta = pinned_pressure_system(params, pos, vel, grads, rhs,
+                                                                      parts)
+        p = _pressure_solve(params, grads, rhs, shift)
+        base_reaction = _pinned_reaction(system, grads, p, base_force, beta, pos.shape)
+    else:
+        p = _pressure_solve(params, grads, rhs)
 
     def nodal(pk):
         return geometry.scatter_corners(grads * pk[:, None, None])
@@ -357,11 +433,15 @@ def force_breakdown(
         static_includes_external_pressure=(
             params.static_pressure_load is StaticPressureLoad.WITH_EXTERNAL
         ),
+        base=base_reaction,
     )
 
 
 def acceleration(params: ArmParams, pos, vel, activation, external=None) -> Float[Array, "N+1 2 2"]:
-    """Node accelerations qdd = M^-1 (f + G^T p) (m/s^2), zero at the clamped base (MODEL.md 8a step 6)."""
+    """Node accelerations qdd = M^-1 (f + G^T p) (m/s^2), zero at the clamped base (MODEL.md 8a step 6).
+
+    At a pinned base f includes the pin's reaction J^T mu (:mod:`octoarm.model.base`).
+    """
     fb = force_breakdown(params, pos, vel, activation, external)
     return fb.total() * params.inverse_mass[..., None]
 

@@ -32,6 +32,13 @@ limit (:mod:`octoarm.stiffness.linear`) fast: that recursion needs the
 derivative at 6 stage points per step for the 2 S tangent columns of S probe
 sites. The exact Jacobian (:mod:`octoarm.model.jacobian`) is ``apply`` on
 the 2n unit tangents.
+
+A pinned base (:mod:`octoarm.model.base`) replaces M^-1 at the base boundary
+by its constrained form: there qdd_b = h(z, zd, F_b) = M_b^-1 (F_b + J^T mu),
+so d qdd_b = W_b dF_b + (dh/dz) dz + (dh/dzd) dzd with W_b = dh/dF_b, three
+4 x 4 blocks (:class:`PinnedBaseBlocks`, forward-mode AD of h); the
+stencils see a zero inverse mass there and the blocks add the base's part,
+to segment 0's row of d(b - S p) and to the base's d qdd.
 """
 
 from __future__ import annotations
@@ -42,15 +49,17 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.model import base as pin
 from octoarm.model import geometry
 from octoarm.model.forces import (
     _muscle_endpoints,
     _pressure_solve,
     drag_corner_forces,
     muscle_state_from_spans,
+    pinned_pressure_system,
     unconstrained_parts,
 )
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, BaseCondition
 
 
 def _segment_pattern() -> np.ndarray:
@@ -102,6 +111,20 @@ def _pad_nodes(a, before: int, after: int):
     return jnp.pad(a, [(before, after)] + [(0, 0)] * (a.ndim - 1))
 
 
+class PinnedBaseBlocks(eqx.Module):
+    """d qdd at a pinned base boundary (coordinates z = (x_v, y_v, x_d, y_d)): 4 x 4 blocks."""
+
+    force: Float[Array, "4 4"]  # 1/kg: W_b = d qdd_b / d F_b (F_b the base force, pin excluded)
+    position: Float[Array, "4 4"]  # 1/s^2: d qdd_b / d z, F_b held
+    velocity: Float[Array, "4 4"]  # 1/s: d qdd_b / d zd, F_b held
+    gradient: Float[Array, " 4"]  # m: segment 0's area gradient at (v_0, d_0)
+
+    def tangent(self, nodal0, dz, dzd):
+        """d qdd_b (4, C) for the base force change nodal0 and base moves dz, dzd (4, C) each."""
+        return (jnp.tensordot(self.force, nodal0, 1) + jnp.tensordot(self.position, dz, 1)
+                + jnp.tensordot(self.velocity, dzd, 1))
+
+
 class LinearizedAcceleration(eqx.Module):
     """d qdd / d(q, qd, load) of the arm at one state, as banded blocks. Shapes: N segments.
 
@@ -125,8 +148,9 @@ class LinearizedAcceleration(eqx.Module):
     pressure: Float[Array, " N"]  # N/m: total 2D pressure p
     grads: Float[Array, "N 4 2"]  # m: dA_k / d corner
     s_inverse: Float[Array, "N N"]  # kg/m^2: S^-1 (S is N x N tridiagonal)
-    inverse_mass: Float[Array, "N+1 2"]  # 1/kg, zero at the clamped base
+    inverse_mass: Float[Array, "N+1 2"]  # 1/kg, zero at the clamped (and the pinned) base
     acceleration: Float[Array, "N+1 2 2"]  # m/s^2: qdd itself at this state
+    base: PinnedBaseBlocks | None = None  # the pinned base's blocks, None otherwise
 
     def local_tangent(self, dq, dqd, dload) -> tuple[Float[Array, "N+1 2 2 C"], Float[Array, "N C"]]:
         """The pressure-held parts of the derivative for C columns, node-major (each (N+1, 2, 2, C)).
@@ -156,6 +180,9 @@ class LinearizedAcceleration(eqx.Module):
             for m in range(4):
                 d_seg = (d_seg + sp[side, :, m, None] * xp[sl, m] + sv[side, :, m, None] * xv[sl, m]
                          - gm[side, :, m, None] * nodal[sl, m])
+        if self.base is not None:  # G_b . d qdd_b, p held, for segment 0 (g_minv is zero there)
+            d_base = self.base.tangent(nodal[0], xp[0], xv[0])
+            d_seg = d_seg.at[0].add(-jnp.tensordot(self.base.gradient, d_base, 1))
         return nodal.reshape(dq.shape), d_seg
 
     def apply(self, dq, dqd, dload) -> Float[Array, "N+1 2 2 C"]:
@@ -172,7 +199,11 @@ class LinearizedAcceleration(eqx.Module):
         total = (d_nodal.reshape(nb, 4, -1) + gt[0, :, :, None] * dp[1 : nb + 1, None]
                  + gt[1, :, :, None] * dp[0:nb, None])
         minv = jnp.repeat(self.inverse_mass, 2, axis=1)  # (N+1, 4)
-        return (total * minv[:, :, None]).reshape(dq.shape)
+        out = total * minv[:, :, None]
+        if self.base is not None:  # minv is zero at the pinned base: its blocks give d qdd_b
+            out = out.at[0].add(self.base.tangent(total[0], dq.reshape(nb, 4, -1)[0],
+                                                  dqd.reshape(nb, 4, -1)[0]))
+        return out.reshape(dq.shape)
 
 
 def _element_jacobian(fn, primals, n_out):
@@ -223,8 +254,14 @@ def linearize_acceleration(
     drag = _element_jacobian(lambda c, w: drag_corner_forces(params, c, w), (cpos, cvel), 8)
     _, f_el, f_damp, f_grav, f_drag, grads, rhs = unconstrained_parts(params, pos, vel, activation, load)
     n = grads.shape[0]
+    pinned = params.base_condition is BaseCondition.PINNED
+    shift = None
+    if pinned:
+        parts = (f_el + f_grav, load, f_damp + f_drag, jnp.zeros_like(pos))
+        system, shift, rhs, _, _ = pinned_pressure_system(params, pos, vel, grads, rhs, parts)
     # the primal pressure's four parts and S^-1 from one solve
-    solved = _pressure_solve(params, grads, jnp.concatenate([rhs, jnp.eye(n, dtype=rhs.dtype)], 1))
+    solved = _pressure_solve(params, grads, jnp.concatenate([rhs, jnp.eye(n, dtype=rhs.dtype)], 1),
+                             shift)
     pressure = jnp.sum(solved[:, : rhs.shape[1]], axis=1)
 
     pattern = jnp.asarray(_segment_pattern(), dtype=pos.dtype)  # (17, 128)
@@ -235,13 +272,27 @@ def linearize_acceleration(
     # d(b - S p) = -G(dq) M^-1 (f + G^T p) - G M^-1 d[f + G^T p] - 2 G(qd) dqd
     #              - 2 zeta omega (G(dq) qd + G dqd) - omega^2 G dq   (corner by corner)
     total = f_el + f_damp + f_grav + f_drag + load + geometry.scatter_corners(grads * pressure[:, None, None])
-    acc = total * params.inverse_mass[..., None]
+    inverse_mass = params.inverse_mass
+    base_blocks = None
+    if pinned:
+        inverse_mass = inverse_mass.at[0].set(0.0)  # the pinned base's M^-1 is in its blocks
+
+        def base_acc(z, zd, force):
+            return pin.pin_system(params, z, zd).acceleration(force)
+
+        z, zd, f_b = pin.base_coordinates(pos), pin.base_coordinates(vel), pin.base_coordinates(total)
+        d_z, d_zd, d_f = jax.jacfwd(base_acc, argnums=(0, 1, 2))(z, zd, f_b)
+        base_blocks = PinnedBaseBlocks(d_f, d_z, d_zd, jnp.concatenate([grads[0, 0], grads[0, 3]]))
+        del system
+    acc = total * inverse_mass[..., None]
+    if pinned:
+        acc = acc.at[0].set(base_acc(z, zd, f_b).reshape(2, 2))
     accel_corners = geometry.segment_corners(acc)
     zw = params.baumgarte_zeta * params.baumgarte_omega
     seg_pos = (-geometry.corner_gradient_form(accel_corners) - 2.0 * zw * geometry.corner_gradient_form(cvel)
                - params.baumgarte_omega**2 * grads)
     seg_vel = -2.0 * geometry.corner_area_gradients(vel) - 2.0 * zw * grads
-    g_minv = (grads * geometry.segment_corners(params.inverse_mass[..., None])).reshape(n, 8)
+    g_minv = (grads * geometry.segment_corners(inverse_mass[..., None])).reshape(n, 8)
 
     # the banded nodal blocks: segment k couples its first boundary k and second k + 1
     pos_blk, vel_blk = block[:, :, :8], block[:, :, 8:]
@@ -274,6 +325,7 @@ def linearize_acceleration(
         pressure=pressure,
         grads=grads,
         s_inverse=solved[:, rhs.shape[1] :],
-        inverse_mass=params.inverse_mass,
+        inverse_mass=inverse_mass,
         acceleration=acc,
+        base=base_blocks,
     )

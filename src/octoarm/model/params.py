@@ -16,7 +16,8 @@ recommended defaults:
 * l_r / l_m = ``rest_over_optimal`` = 0.8 for every muscle (12.13);
 * Baumgarte gains ``baumgarte_zeta`` = 1, ``baumgarte_omega`` = 200 rad/s (5.5);
 * drag: ``drag_velocity`` centroid, ``drag_area`` side (6.2, 12.2);
-* base clamped (``clamp_base``, 7, 12.7);
+* base clamped (``base_condition``, 7, 12.7; ``BaseCondition.PINNED`` is the
+  RL benchmark's rotating base);
 * no added mass, no rotational inertia (3);
 * ``static_pressure_load``: which loads the static pressure answers (STIFFNESS.md 1).
 """
@@ -47,6 +48,21 @@ class DragVelocity(enum.Enum):
 
     CENTROID = "centroid"  # mean of the four corner velocities, F/4 to each corner [REC]
     NODE = "node"  # [RL]: each node's own velocity along the adjacent longitudinal edge
+
+
+class BaseCondition(enum.Enum):
+    """How the base boundary (nodes v_0, d_0) is held (MODEL.md 7, 12.7).
+
+    ``CLAMPED`` (default, [REC]): both base nodes fixed in space. ``PINNED``
+    ([RL]): the two base nodes form a rigid bar turning freely about its fixed
+    midpoint, one rotational degree of freedom (:mod:`octoarm.model.base`).
+    ``FREE``: no base condition (single-segment and momentum tests; what
+    ``clamp_base=False`` gives).
+    """
+
+    CLAMPED = "clamped"
+    PINNED = "pinned"
+    FREE = "free"
 
 
 class StaticPressureLoad(enum.Enum):
@@ -106,7 +122,12 @@ class ArmParams(eqx.Module):
     drag_area: DragArea = eqx.field(static=True)
     drag_velocity: DragVelocity = eqx.field(static=True)
     static_pressure_load: StaticPressureLoad = eqx.field(static=True)
-    clamp_base: bool = eqx.field(static=True)
+    base_condition: BaseCondition = eqx.field(static=True)
+
+    @property
+    def clamp_base(self) -> bool:
+        """True when both base nodes are fixed (``BaseCondition.CLAMPED``)."""
+        return self.base_condition is BaseCondition.CLAMPED
 
     @property
     def shape_name(self) -> str:
@@ -130,7 +151,11 @@ class ArmParams(eqx.Module):
 
     @property
     def inverse_mass(self) -> Float[Array, "N+1 2"]:
-        """1/m per node (1/kg), zero at the clamped base nodes (MODEL.md 7)."""
+        """1/m per node (1/kg), zero at the clamped base nodes (MODEL.md 7).
+
+        At a pinned base it is 1/m: the pin acts through its reaction force
+        (:mod:`octoarm.model.base`).
+        """
         inv = 1.0 / self.node_mass
         if self.clamp_base:
             inv = inv.at[0].set(0.0)
@@ -191,6 +216,7 @@ def build_arm(
     drag_velocity: DragVelocity = DragVelocity.CENTROID,
     static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
     clamp_base: bool = True,
+    base_condition: BaseCondition | str | None = None,
 ) -> ArmParams:
     """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
 
@@ -208,6 +234,11 @@ def build_arm(
     A node's buoyancy follows its mass: it displaces m / rho_arm of water
     (MODEL.md 6.1), so its net weight stays (rho_arm - rho_sea)(m/rho_arm) g.
     Default ``None``: the masses and areas above.
+
+    Base: ``base_condition`` (:class:`BaseCondition`, or its value
+    "clamped" / "pinned" / "free"); when not given, ``clamp_base`` decides
+    (True: clamped, False: free), the older switch kept for compatibility.
+    ``clamp_base=False`` with any ``base_condition`` other than free is an error.
     """
     widths = np.asarray(widths, dtype=np.float64)
     lengths = np.asarray(segment_lengths, dtype=np.float64)
@@ -232,6 +263,18 @@ def build_arm(
     baumgarte_zeta = _check_nonnegative("baumgarte_zeta", baumgarte_zeta)
     baumgarte_omega = _check_nonnegative("baumgarte_omega", baumgarte_omega)
     rest_over_optimal = _check_positive("rest_over_optimal", rest_over_optimal)
+    if base_condition is None:
+        base = BaseCondition.CLAMPED if clamp_base else BaseCondition.FREE
+    else:
+        try:
+            base = BaseCondition(base_condition)
+        except ValueError:
+            names = ", ".join(repr(b.value) for b in BaseCondition)
+            raise ValueError(f"base_condition must be one of {names}, got {base_condition!r}") from None
+        if not clamp_base and base is not BaseCondition.FREE:
+            raise ValueError(
+                f"clamp_base=False conflicts with base_condition={base.value!r}: give base_condition only"
+            )
 
     x = np.concatenate([[0.0], np.cumsum(lengths)])
     pos = np.zeros((n + 1, 2, 2))
@@ -287,7 +330,7 @@ def build_arm(
         drag_area=DragArea(drag_area),
         drag_velocity=DragVelocity(drag_velocity),
         static_pressure_load=StaticPressureLoad(static_pressure_load),
-        clamp_base=bool(clamp_base),
+        base_condition=base,
     )
 
 

@@ -13,6 +13,7 @@ geometrically and then projected onto the constant-area constraint:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -23,7 +24,7 @@ from jaxtyping import Array, Float
 from octoarm.model import geometry
 from octoarm.model.forces import _pressure_solve
 from octoarm.model.layout import DORSAL, VENTRAL
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, BaseCondition
 
 
 class ArmState(eqx.Module):
@@ -74,7 +75,11 @@ def project_onto_constraint(
     """Mass-weighted Newton projection of positions onto A(q) = A_0, base fixed (m).
 
     The Newton step is compiled once per arm size and reused by every call.
+    A pinned base is held where it is too (a projection that moved it would
+    have to keep its bar constraint as well): give base nodes that satisfy it.
     """
+    if params.base_condition is BaseCondition.PINNED:
+        params = dataclasses.replace(params, base_condition=BaseCondition.CLAMPED)
     pos = jnp.asarray(positions)
     for _ in range(max_iter):
         pos, err = _newton_projection_step(params, pos)

@@ -102,8 +102,9 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from octoarm.model import geometry
+from octoarm.model.base import base_coordinates, pin_constraint
 from octoarm.model.forces import acceleration, force_breakdown
-from octoarm.model.params import ArmParams
+from octoarm.model.params import ArmParams, BaseCondition
 from octoarm.model.posture import ArmState
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.probe import check_sites
@@ -157,7 +158,8 @@ class MechanicalModel(eqx.Module):
 class ArmMechanics(MechanicalModel):
     """The arm of MODEL.md as a :class:`MechanicalModel` (positions (N+1, 2, 2) flattened).
 
-    Constraints: the segment areas A_k(q) - A_k0 (m^2, MODEL.md 5.1). Free
+    Constraints: the segment areas A_k(q) - A_k0 (m^2, MODEL.md 5.1), and at
+    a pinned base the bar's three (:func:`octoarm.model.base.pin_constraint`). Free
     coordinates: every node but the clamped base pair (MODEL.md 7). Static
     force field: ``force_breakdown(...).static(False)`` (muscle elastic,
     gravity, static pressure).
@@ -191,7 +193,10 @@ class ArmMechanics(MechanicalModel):
 
     def constraints(self, q):
         pos = q.reshape(self.params.rest_positions.shape)
-        return geometry.segment_areas(pos) - self.params.rest_area
+        areas = geometry.segment_areas(pos) - self.params.rest_area
+        if self.params.base_condition is BaseCondition.PINNED:
+            return jnp.concatenate([areas, pin_constraint(self.params, base_coordinates(pos))[0]])
+        return areas
 
 
 def mechanics_of(model: ProbeableModel, mechanics: MechanicalModel | None = None) -> MechanicalModel:
