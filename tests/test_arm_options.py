@@ -306,3 +306,61 @@ def test_bad_group_damping_names_field_and_value(kwargs, message):
     assert message in str(err.value)
     with pytest.raises(ValueError, match="damping_coefficient"):
         LinearMuscleLaw(damping_coefficient=kwargs["c_visc"])
+
+
+# ----------------------------------------------------------------------------- buoyancy cut-off
+
+
+def test_buoyancy_acts_only_below_the_surface():
+    """[RL]: gravity is cancelled by buoyancy only below a surface level. With the surface at
+    y = 0 the ventral nodes (y = -w/2) keep the net weight -(rho_arm - rho_sea)(m/rho_arm) g of
+    MODEL.md 6.1; the dorsal nodes (y = +w/2) above it feel the full weight -m g."""
+    from octoarm.model.forces import gravity_force
+
+    arm = square_arm(2, 0.02, surface_height_m=0.0)
+    m = np.asarray(arm.node_mass)
+    f = np.asarray(gravity_force(arm, arm.rest_positions))
+    g, rho_arm, rho_sea = 9.81, 1042.0, 1022.0
+    np.testing.assert_allclose(f[:, 0, 1], -(rho_arm - rho_sea) * m[:, 0] / rho_arm * g, rtol=1e-15)
+    np.testing.assert_allclose(f[:, 1, 1], -m[:, 1] * g, rtol=1e-15)
+    np.testing.assert_array_equal(f[..., 0], 0.0)
+    # the default (no surface: always submerged) is MODEL.md 6.1 everywhere, as before
+    default = square_arm(2, 0.02)
+    assert default.surface_height_m is None
+    np.testing.assert_allclose(np.asarray(gravity_force(default, default.rest_positions))[..., 1],
+                               -(rho_arm - rho_sea) * m / rho_arm * g, rtol=1e-15)
+    # a surface above the whole arm is the same as none
+    deep = square_arm(2, 0.02, surface_height_m=1.0)
+    np.testing.assert_array_equal(np.asarray(gravity_force(deep, deep.rest_positions)),
+                                  np.asarray(gravity_force(default, default.rest_positions)))
+
+
+def test_buoyancy_cut_off_force_is_minus_gradient_of_its_potential():
+    """U = sum m g y - rho_sea (m / rho_arm) g min(y, h): continuous, and -dU/dy is the force
+    on each node away from the surface (where the force jumps, U has a kink)."""
+    import jax
+
+    from octoarm.model.forces import energies, force_breakdown
+
+    arm = square_arm(2, 0.02, surface_height_m=0.0)
+    pos = arm.rest_positions + 1e-3  # no node on the surface
+    zero_act = jnp.zeros(n_muscles(2))
+
+    def potential(p):
+        return energies(arm, p, jnp.zeros_like(p), zero_act)["gravitational"]
+
+    grad = np.asarray(jax.grad(potential)(pos))
+    fb = force_breakdown(arm, pos, jnp.zeros_like(pos), zero_act)
+    np.testing.assert_allclose(-grad, np.asarray(fb.gravity), rtol=1e-14, atol=0)
+    # continuity across the surface: U moved by dy through it changes by O(dy)
+    dy = 1e-9
+    below = pos.at[0, 1, 1].set(-dy)
+    above = pos.at[0, 1, 1].set(dy)
+    jump = float(potential(above) - potential(below))
+    assert abs(jump) <= 2 * dy * float(arm.node_mass[0, 1]) * 9.81 * 1.001
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), "sea"])
+def test_bad_surface_height_names_the_parameter(value):
+    with pytest.raises(ValueError, match="surface_height_m"):
+        square_arm(2, 0.02, surface_height_m=value)

@@ -173,9 +173,21 @@ def muscle_state_from_spans(params: ArmParams, delta, delta_vel, activation) -> 
     return MuscleState(length, speed, unit, static, damping)
 
 
-def gravity_force(params: ArmParams) -> Float[Array, "N+1 2 2"]:
-    """Gravity minus buoyancy on every node (N), MODEL.md 6.1: -(rho_arm - rho_sea)(m/rho_arm) g e_y."""
-    fy = -(params.rho_arm - params.rho_sea) * params.node_mass / params.rho_arm * params.gravity
+def gravity_force(params: ArmParams, pos=None) -> Float[Array, "N+1 2 2"]:
+    """Gravity minus buoyancy on every node (N), MODEL.md 6.1: -(rho_arm - rho_sea)(m/rho_arm) g e_y.
+
+    With ``params.surface_height_m`` set, a node at positions ``pos`` (m)
+    whose y is at or above the surface gets no buoyancy: -m g e_y ([RL]).
+    The force is then discontinuous in y at the surface.
+    """
+    if params.surface_height_m is None:
+        fy = -(params.rho_arm - params.rho_sea) * params.node_mass / params.rho_arm * params.gravity
+        return jnp.zeros(params.rest_positions.shape).at[..., Y].set(fy)
+    if pos is None:
+        raise ValueError("gravity_force needs the positions when ArmParams.surface_height_m is set")
+    submerged = pos[..., Y] < params.surface_height_m
+    rho_below = jnp.where(submerged, params.rho_sea, 0.0)
+    fy = -(params.rho_arm - rho_below) * params.node_mass / params.rho_arm * params.gravity
     return jnp.zeros(params.rest_positions.shape).at[..., Y].set(fy)
 
 
@@ -364,7 +376,7 @@ def unconstrained_parts(params: ArmParams, pos, vel, activation, external):
     ms = muscle_state(params, pos, vel, activation)
     f_elastic = _scatter_muscles(n, ms.tension_static[:, None] * ms.unit)
     f_damping = _scatter_muscles(n, ms.tension_damping[:, None] * ms.unit)
-    f_gravity = gravity_force(params)
+    f_gravity = gravity_force(params, pos)
     f_drag = drag_force(params, pos, vel)
     grads = geometry.corner_area_gradients(pos)
     gamma = geometry.area_gamma(vel)
@@ -485,10 +497,20 @@ def elastic_energy(params: ArmParams, pos, activation) -> Float[Array, ""]:
 
 
 def energies(params: ArmParams, pos, vel, activation) -> dict[str, Array]:
-    """Kinetic, muscle elastic and gravitational-buoyant potential energy (J)."""
+    """Kinetic, muscle elastic and gravitational-buoyant potential energy (J).
+
+    With a surface level h (``surface_height_m``) the potential is
+    sum m g y - rho_sea (m/rho_arm) g min(y, h): continuous, minus its gradient the
+    force of :func:`gravity_force` away from the surface.
+    """
     kinetic = 0.5 * jnp.sum(params.node_mass[..., None] * vel**2)
-    weight = (params.rho_arm - params.rho_sea) * params.node_mass / params.rho_arm * params.gravity
-    potential = jnp.sum(weight * pos[..., Y])
+    if params.surface_height_m is None:
+        weight = (params.rho_arm - params.rho_sea) * params.node_mass / params.rho_arm * params.gravity
+        potential = jnp.sum(weight * pos[..., Y])
+    else:
+        volume_g = params.node_mass / params.rho_arm * params.gravity
+        potential = jnp.sum(params.rho_arm * volume_g * pos[..., Y]
+                            - params.rho_sea * volume_g * jnp.minimum(pos[..., Y], params.surface_height_m))
     return {
         "kinetic": kinetic,
         "elastic": elastic_energy(params, pos, activation),

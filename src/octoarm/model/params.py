@@ -19,6 +19,7 @@ recommended defaults:
 * base clamped (``base_condition``, 7, 12.7; ``BaseCondition.PINNED`` is the
   RL benchmark's rotating base);
 * no added mass, no rotational inertia (3);
+* always submerged (``surface_height_m`` None, 6.1; a surface level is [RL]);
 * ``static_pressure_load``: which loads the static pressure answers (STIFFNESS.md 1).
 """
 
@@ -95,6 +96,10 @@ def _as_f64(value) -> Array:
     return jnp.asarray(value, dtype=jnp.float64)
 
 
+def _optional_f64(value) -> Array | None:
+    return None if value is None else _as_f64(value)
+
+
 class ArmParams(eqx.Module):
     """Everything constant during one run of the arm (SI units).
 
@@ -123,6 +128,8 @@ class ArmParams(eqx.Module):
     drag_velocity: DragVelocity = eqx.field(static=True)
     static_pressure_load: StaticPressureLoad = eqx.field(static=True)
     base_condition: BaseCondition = eqx.field(static=True)
+    # m: nodes above it get no buoyancy ([RL]); None: always submerged (MODEL.md 6.1)
+    surface_height_m: Array | None = eqx.field(default=None, converter=_optional_f64)
 
     @property
     def clamp_base(self) -> bool:
@@ -217,6 +224,7 @@ def build_arm(
     static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
     clamp_base: bool = True,
     base_condition: BaseCondition | str | None = None,
+    surface_height_m: float | None = None,
 ) -> ArmParams:
     """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
 
@@ -239,6 +247,14 @@ def build_arm(
     "clamped" / "pinned" / "free"); when not given, ``clamp_base`` decides
     (True: clamped, False: free), the older switch kept for compatibility.
     ``clamp_base=False`` with any ``base_condition`` other than free is an error.
+
+    ``surface_height_m`` (m, along +y, the opposite of gravity): a node whose
+    y is at or above it gets no buoyancy (the RL benchmark cancels gravity by
+    buoyancy only below its surface level); default None, always submerged
+    (MODEL.md 6.1). The force on a node then jumps by rho_sea (m/rho_arm) g as
+    it crosses the surface: the right-hand side is discontinuous there, which
+    an adaptive integrator meets with rejected steps (and the Jacobian, zero
+    in y on either side, does not see).
     """
     widths = np.asarray(widths, dtype=np.float64)
     lengths = np.asarray(segment_lengths, dtype=np.float64)
@@ -263,6 +279,11 @@ def build_arm(
     baumgarte_zeta = _check_nonnegative("baumgarte_zeta", baumgarte_zeta)
     baumgarte_omega = _check_nonnegative("baumgarte_omega", baumgarte_omega)
     rest_over_optimal = _check_positive("rest_over_optimal", rest_over_optimal)
+    if surface_height_m is not None:
+        if not (isinstance(surface_height_m, (int, float, np.floating, np.integer))
+                and math.isfinite(surface_height_m)):
+            raise ValueError(f"surface_height_m must be a finite number (m) or None, got {surface_height_m!r}")
+        surface_height_m = float(surface_height_m)
     if base_condition is None:
         base = BaseCondition.CLAMPED if clamp_base else BaseCondition.FREE
     else:
@@ -331,6 +352,7 @@ def build_arm(
         drag_velocity=DragVelocity(drag_velocity),
         static_pressure_load=StaticPressureLoad(static_pressure_load),
         base_condition=base,
+        surface_height_m=surface_height_m,
     )
 
 
