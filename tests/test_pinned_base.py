@@ -22,9 +22,9 @@ from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.muscle import HillMuscleLaw
 from octoarm.model.params import BaseCondition, square_arm, tapered_arm
 from octoarm.model.posture import ArmState, straight_state
+from octoarm.sim.integrators import StepControl
 from octoarm.sim.schedules import ConstantActivation
 from octoarm.sim.simulate import simulate
-from octoarm.sim.integrators import StepControl
 
 N = 3
 SEG_M = 0.012
