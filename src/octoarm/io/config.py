@@ -595,7 +595,9 @@ def build_params(cfg: SimulationConfig) -> ArmParams:
     """The :class:`~octoarm.model.params.ArmParams` of ``[arm]`` and ``[muscle]``."""
     arm = cfg.arm
     law = build_muscle_law(cfg.muscle)
-    physics = {name: getattr(arm, name) for name in _ARM if name != "muscle_law"}
+    # build_arm keywords with no [arm] key yet (issue 14 adds them): their defaults apply
+    unwired = ("muscle_law", "node_mass_kg", "muscle_area_m2", "base_condition", "surface_height_m")
+    physics = {name: getattr(arm, name) for name in _ARM if name not in unwired}
     with _keyed("arm", _plain_fields(arm)):
         if arm.shape is ArmShape.SQUARE:
             return square_arm(arm.n_segments, arm.length_m, muscle_law=law, **physics)
