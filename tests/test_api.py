@@ -103,3 +103,30 @@ def test_code_version_follows_the_computing_code_only(tmp_path):
         changed = code_version(root)
         assert changed != before, edit  # the code that computes: results are recomputed
         before = changed
+
+
+def test_rl_benchmark_options_are_configuration_keys():
+    """What a user matching the RL-benchmark arm needs (issue 14): each key reaches the model."""
+    import numpy as np
+
+    from octoarm.io.config import build_control, build_params
+    from octoarm.model.params import BaseCondition
+
+    cfg = parse_config({
+        "arm": {"n_segments": 3, "base_condition": "pinned", "surface_height_m": 0.05,
+                "node_mass_kg": [[1e-3, 2e-3]] * 4, "muscle_area_m2": [1e-5] * 10},
+        "muscle": {"c_visc": [0.1, 0.2, 0.3]},
+        "simulation": {"max_step_s": 0.2},
+    })
+    params = build_params(cfg)
+    assert params.base_condition is BaseCondition.PINNED
+    assert float(params.surface_height_m) == 0.05
+    np.testing.assert_array_equal(np.asarray(params.node_mass), [[1e-3, 2e-3]] * 4)
+    np.testing.assert_array_equal(np.asarray(params.muscle_area), [1e-5] * 10)
+    np.testing.assert_array_equal(np.asarray(params.muscle_law.c_visc), [0.1, 0.2, 0.3])
+    assert float(build_control(cfg, params).h_max) == 0.2
+    assert parse_config(cfg.to_dict()) == cfg  # and they round-trip into a result's config
+    with pytest.raises(ConfigError, match=r"arm: node_mass_kg must have shape \(4,\) or \(4, 2\)"):
+        parse_config({"arm": {"n_segments": 3, "node_mass_kg": [1e-3] * 3}})
+    with pytest.raises(ConfigError, match=r"arm\.base_condition = 'rotating'"):
+        parse_config({"arm": {"base_condition": "rotating"}})

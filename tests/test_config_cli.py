@@ -157,7 +157,7 @@ def test_defaults_resolve_to_model_values():
             "baumgarte_omega": 200.0,
             "drag_area": "side",
             "drag_velocity": "centroid",
-            "clamp_base": True,
+            "base_condition": "clamped",
         },
         "muscle": {  # MODEL.md 4.2-4.5, 4.7
             "law": "hill",

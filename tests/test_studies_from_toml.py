@@ -113,8 +113,8 @@ def test_study_runs_from_the_file_alone(folder, study):
     # the study's own table as the file set it
     user = load_config(folder / "tiny.toml").to_dict()
     table = stored.get("study", {}).get(name)
-    assert table is not None and all(table[k] == v for k, v in user["study"][name].items()
-                                     if k in table), name
+    assert table is not None, name
+    assert all(table[k] == v for k, v in user.get("study", {}).get(name, {}).items()), name
     if name == "reaching":
         for (section, key), value in SET_KEYS.items():
             assert stored[section][key] == value, (section, key)

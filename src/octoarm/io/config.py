@@ -23,12 +23,15 @@ Keys (units in the names; MODEL.md sections in parentheses)::
                    width_base_m, width_tip_m (tapered only), rest_over_optimal,
                    rho_arm, rho_sea, gravity, c_tan, c_per, baumgarte_zeta,
                    baumgarte_omega, drag_area = "side" | "projected+surface",
-                   drag_velocity = "centroid" | "node", clamp_base (7)
+                   drag_velocity = "centroid" | "node", base_condition = "clamped" |
+                   "pinned" | "free" (7), surface_height_m, node_mass_kg, muscle_area_m2
     [muscle]       law = "hill" | "linear" (4.2-4.7)
-      hill:        sigma_max, v_max_per_lm, fv_smoothing, c_visc, velocity_dependent,
+      hill:        sigma_max, v_max_per_lm, fv_smoothing, c_visc (one number or
+                   [ventral, dorsal, transverse]), velocity_dependent,
                    curves = "placeholder" (4.5) or a [muscle.curves] table
                    (active_lambda, active_value, passive_lambda, passive_value)
-      linear:      active_modulus, passive_modulus, damping_coefficient, zero_force_fraction
+      linear:      active_modulus, passive_modulus, damping_coefficient (one number or
+                   three per group), zero_force_fraction
     [initial]      posture = "straight" | "bent" (9.1)
       bent:        straight_length_m, radius_m, bend_angle_deg, rotation_deg
     [activation]   kind = "wave" | "bend" | "constant" | "tabulated" (9)
@@ -83,6 +86,7 @@ from octoarm.model.muscle import (
 )
 from octoarm.model.params import (
     ArmParams,
+    BaseCondition,
     DragArea,
     DragVelocity,
     StaticPressureLoad,
@@ -179,6 +183,12 @@ class ArmConfig(_Table):
     """``[arm]``: geometry and every :func:`~octoarm.model.params.build_arm` keyword.
 
     ``width_base_m`` / ``width_tip_m`` are None for the square arm (w = l = L/N).
+    ``base_condition``: "clamped" (MODEL.md 7), "pinned" (the RL benchmark's
+    rotating base) or "free". ``surface_height_m`` (m): nodes at or above it
+    get no buoyancy (None: always submerged). ``node_mass_kg``: per boundary
+    (N+1 numbers) or per node (N+1 pairs [ventral, dorsal]) kg, replacing the
+    masses of MODEL.md 3; ``muscle_area_m2``: 3N+1 cross-sections (m^2, the
+    muscle order of :mod:`octoarm.model.layout`), replacing MODEL.md 4.4's.
     """
 
     shape: ArmShape = ArmShape.TAPERED
@@ -196,7 +206,13 @@ class ArmConfig(_Table):
     baumgarte_omega: NonNegative = _ARM["baumgarte_omega"]
     drag_area: DragArea = _ARM["drag_area"]
     drag_velocity: DragVelocity = _ARM["drag_velocity"]
-    clamp_base: Flag = _ARM["clamp_base"]
+    base_condition: BaseCondition = BaseCondition.CLAMPED
+    surface_height_m: Number | None = _ARM["surface_height_m"]
+    node_mass_kg: (Annotated[tuple[Positive, ...], Field(min_length=2)]
+                   | Annotated[tuple[Annotated[tuple[Positive, ...], Field(min_length=2,
+                                                                           max_length=2)], ...],
+                               Field(min_length=2)] | None) = None
+    muscle_area_m2: Annotated[tuple[Positive, ...], Field(min_length=4)] | None = None
 
     @model_validator(mode="after")
     def _square_has_no_widths(self):
@@ -228,7 +244,8 @@ class HillMuscleConfig(_Table):
     sigma_max: Positive = float(_HILL["sigma_max"])
     v_max_per_lm: Positive = float(_HILL["v_max_per_lm"])
     fv_smoothing: NonNegative = float(_HILL["fv_smoothing"])
-    c_visc: NonNegative = float(_HILL["c_visc"])
+    c_visc: NonNegative | Annotated[tuple[NonNegative, ...], Field(min_length=3, max_length=3)] = (
+        float(_HILL["c_visc"]))
     velocity_dependent: Flag = _HILL["velocity_dependent"]
     curves: Literal["placeholder"] | TabulatedCurvesConfig = "placeholder"
 
@@ -239,7 +256,9 @@ class LinearMuscleConfig(_Table):
     law: Literal["linear"] = "linear"
     active_modulus: NonNegative = float(_LINEAR["active_modulus"])
     passive_modulus: NonNegative = float(_LINEAR["passive_modulus"])
-    damping_coefficient: NonNegative = float(_LINEAR["damping_coefficient"])
+    damping_coefficient: NonNegative | Annotated[tuple[NonNegative, ...],
+                                                 Field(min_length=3, max_length=3)] = (
+        float(_LINEAR["damping_coefficient"]))
     zero_force_fraction: NonNegative = float(_LINEAR["zero_force_fraction"])
 
 
@@ -883,8 +902,11 @@ def build_params(cfg: Config) -> ArmParams:
     arm = cfg.arm
     law = build_muscle_law(cfg.muscle)
     physics = {name: getattr(arm, name) for name in _ARM
-               if name not in ("muscle_law", "static_pressure_load")}
+               if name not in ("muscle_law", "static_pressure_load", "clamp_base")}
     physics["static_pressure_load"] = cfg.probe.static_pressure_load
+    for name in ("node_mass_kg", "muscle_area_m2"):
+        if physics[name] is not None:
+            physics[name] = np.asarray(physics[name], dtype=np.float64)
 
     def build():
         if arm.shape is ArmShape.SQUARE:

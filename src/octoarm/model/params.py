@@ -16,8 +16,10 @@ recommended defaults:
 * l_r / l_m = ``rest_over_optimal`` = 0.8 for every muscle (12.13);
 * Baumgarte gains ``baumgarte_zeta`` = 1, ``baumgarte_omega`` = 200 rad/s (5.5);
 * drag: ``drag_velocity`` centroid, ``drag_area`` side (6.2, 12.2);
-* base clamped (``clamp_base``, 7, 12.7);
+* base clamped (``base_condition``, 7, 12.7; ``BaseCondition.PINNED`` is the
+  RL benchmark's rotating base);
 * no added mass, no rotational inertia (3);
+* always submerged (``surface_height_m`` None, 6.1; a surface level is [RL]);
 * ``static_pressure_load``: which loads the static pressure answers (STIFFNESS.md 1).
 """
 
@@ -50,6 +52,21 @@ class DragVelocity(enum.Enum):
     NODE = "node"  # [RL]: each node's own velocity along the adjacent longitudinal edge
 
 
+class BaseCondition(enum.Enum):
+    """How the base boundary (nodes v_0, d_0) is held (MODEL.md 7, 12.7).
+
+    ``CLAMPED`` (default, [REC]): both base nodes fixed in space. ``PINNED``
+    ([RL]): the two base nodes form a rigid bar turning freely about its fixed
+    midpoint, one rotational degree of freedom (:mod:`octoarm.model.base`).
+    ``FREE``: no base condition (single-segment and momentum tests; what
+    ``clamp_base=False`` gives).
+    """
+
+    CLAMPED = "clamped"
+    PINNED = "pinned"
+    FREE = "free"
+
+
 class StaticPressureLoad(enum.Enum):
     """Which loads the static pressure responds to (STIFFNESS.md 1, MODEL.md 5.4).
 
@@ -80,6 +97,10 @@ def _as_f64(value) -> Array:
     return jnp.asarray(value, dtype=jnp.float64)
 
 
+def _optional_f64(value) -> Array | None:
+    return None if value is None else _as_f64(value)
+
+
 class ArmParams(eqx.Module):
     """Everything constant during one run of the arm (SI units).
 
@@ -107,7 +128,14 @@ class ArmParams(eqx.Module):
     drag_area: DragArea = eqx.field(static=True)
     drag_velocity: DragVelocity = eqx.field(static=True)
     static_pressure_load: StaticPressureLoad = eqx.field(static=True)
-    clamp_base: bool = eqx.field(static=True)
+    base_condition: BaseCondition = eqx.field(static=True)
+    # m: nodes above it get no buoyancy ([RL]); None: always submerged (MODEL.md 6.1)
+    surface_height_m: Array | None = eqx.field(default=None, converter=_optional_f64)
+
+    @property
+    def clamp_base(self) -> bool:
+        """True when both base nodes are fixed (``BaseCondition.CLAMPED``)."""
+        return self.base_condition is BaseCondition.CLAMPED
 
     @property
     def shape_name(self) -> str:
@@ -131,7 +159,11 @@ class ArmParams(eqx.Module):
 
     @property
     def inverse_mass(self) -> Float[Array, "N+1 2"]:
-        """1/m per node (1/kg), zero at the clamped base nodes (MODEL.md 7)."""
+        """1/m per node (1/kg), zero at the clamped base nodes (MODEL.md 7).
+
+        At a pinned base it is 1/m: the pin acts through its reaction force
+        (:mod:`octoarm.model.base`).
+        """
         inv = 1.0 / self.node_mass
         if self.clamp_base:
             inv = inv.at[0].set(0.0)
@@ -157,11 +189,28 @@ def _check_nonnegative(name: str, value: float) -> float:
     return float(value)
 
 
+def _check_override(name: str, value, shapes: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """A user's override array as float64, of one of ``shapes``, every entry finite and > 0."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape not in shapes:
+        wanted = " or ".join(str(s) for s in shapes)
+        raise ValueError(f"{name} must have shape {wanted}, got shape {arr.shape}")
+    flat = arr.ravel()
+    bad = np.flatnonzero(~(np.isfinite(flat) & (flat > 0)))
+    if bad.size:
+        index = np.unravel_index(bad[0], arr.shape)
+        where = index[0] if arr.ndim == 1 else index
+        raise ValueError(f"every entry of {name} must be finite and > 0; entry {where} is {flat[bad[0]]}")
+    return arr
+
+
 def build_arm(
     widths: np.ndarray,
     segment_lengths: np.ndarray,
     volumes: np.ndarray,
     *,
+    node_mass_kg: np.ndarray | None = None,
+    muscle_area_m2: np.ndarray | None = None,
     muscle_law: MuscleLaw | None = None,
     rest_over_optimal: float = 0.8,
     rho_arm: float = 1042.0,
@@ -175,6 +224,8 @@ def build_arm(
     drag_velocity: DragVelocity = DragVelocity.CENTROID,
     static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
     clamp_base: bool = True,
+    base_condition: BaseCondition | str | None = None,
+    surface_height_m: float | None = None,
 ) -> ArmParams:
     """Build :class:`ArmParams` from boundary widths (m), segment lengths (m) and volumes (m^3).
 
@@ -183,6 +234,28 @@ def build_arm(
     w_i (l_(i-1) + l_i) / 2 (MODEL.md 4.4). Rest lengths: the muscles'
     lengths in the rest shape (longitudinal sqrt(l_k^2 + ((w_(k+1) - w_k)/2)^2),
     transverse w_i); optimal lengths l_r / ``rest_over_optimal``.
+
+    Overrides, for matching another implementation (e.g. the RL-benchmark
+    arm): ``node_mass_kg`` replaces the masses, either per boundary (N+1,)
+    (both nodes of a boundary alike) or per node (N+1, 2) [boundary, side];
+    ``muscle_area_m2`` (3N+1,) replaces the cross-sections, in the muscle
+    order of :mod:`octoarm.model.layout`. Every entry must be finite and > 0.
+    A node's buoyancy follows its mass: it displaces m / rho_arm of water
+    (MODEL.md 6.1), so its net weight stays (rho_arm - rho_sea)(m/rho_arm) g.
+    Default ``None``: the masses and areas above.
+
+    Base: ``base_condition`` (:class:`BaseCondition`, or its value
+    "clamped" / "pinned" / "free"); when not given, ``clamp_base`` decides
+    (True: clamped, False: free), the older switch kept for compatibility.
+    ``clamp_base=False`` with any ``base_condition`` other than free is an error.
+
+    ``surface_height_m`` (m, along +y, the opposite of gravity): a node whose
+    y is at or above it gets no buoyancy (the RL benchmark cancels gravity by
+    buoyancy only below its surface level); default None, always submerged
+    (MODEL.md 6.1). The force on a node then jumps by rho_sea (m/rho_arm) g as
+    it crosses the surface: the right-hand side is discontinuous there, which
+    an adaptive integrator meets with rejected steps (and the Jacobian, zero
+    in y on either side, does not see).
     """
     require_x64("build_arm")
     widths = np.asarray(widths, dtype=np.float64)
@@ -208,6 +281,23 @@ def build_arm(
     baumgarte_zeta = _check_nonnegative("baumgarte_zeta", baumgarte_zeta)
     baumgarte_omega = _check_nonnegative("baumgarte_omega", baumgarte_omega)
     rest_over_optimal = _check_positive("rest_over_optimal", rest_over_optimal)
+    if surface_height_m is not None:
+        if not (isinstance(surface_height_m, (int, float, np.floating, np.integer))
+                and math.isfinite(surface_height_m)):
+            raise ValueError(f"surface_height_m must be a finite number (m) or None, got {surface_height_m!r}")
+        surface_height_m = float(surface_height_m)
+    if base_condition is None:
+        base = BaseCondition.CLAMPED if clamp_base else BaseCondition.FREE
+    else:
+        try:
+            base = BaseCondition(base_condition)
+        except ValueError:
+            names = ", ".join(repr(b.value) for b in BaseCondition)
+            raise ValueError(f"base_condition must be one of {names}, got {base_condition!r}") from None
+        if not clamp_base and base is not BaseCondition.FREE:
+            raise ValueError(
+                f"clamp_base=False conflicts with base_condition={base.value!r}: give base_condition only"
+            )
 
     x = np.concatenate([[0.0], np.cumsum(lengths)])
     pos = np.zeros((n + 1, 2, 2))
@@ -223,6 +313,10 @@ def build_arm(
     node_mass_b[:-1] += seg_mass / 4
     node_mass_b[1:] += seg_mass / 4
     node_mass = np.repeat(node_mass_b[:, None], 2, axis=1)
+    if node_mass_kg is not None:
+        node_mass = _check_override("node_mass_kg", node_mass_kg, ((n + 1,), (n + 1, 2)))
+        if node_mass.ndim == 1:
+            node_mass = np.repeat(node_mass[:, None], 2, axis=1)
 
     long_area = volumes / (2 * lengths)
     tributary = np.zeros(n + 1)
@@ -230,6 +324,8 @@ def build_arm(
     tributary[1:] += lengths / 2
     trans_area = widths * tributary
     muscle_area = np.concatenate([long_area, long_area, trans_area])
+    if muscle_area_m2 is not None:
+        muscle_area = _check_override("muscle_area_m2", muscle_area_m2, ((3 * n + 1,),))
     # rest length = the muscle's length in the rest shape (MODEL.md 4.4), so that
     # lambda = rest_over_optimal exactly at rest; on a tapered arm the sides slope
     # and the longitudinal rest length is sqrt(l^2 + (dw/2)^2), not l.
@@ -257,7 +353,8 @@ def build_arm(
         drag_area=DragArea(drag_area),
         drag_velocity=DragVelocity(drag_velocity),
         static_pressure_load=StaticPressureLoad(static_pressure_load),
-        clamp_base=bool(clamp_base),
+        base_condition=base,
+        surface_height_m=surface_height_m,
     )
 
 

@@ -111,7 +111,9 @@ def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, st
          (f"Baumgarte zeta {float(params.baumgarte_zeta)}, omega {float(params.baumgarte_omega)} rad/s; "
          f"Rodas4 with exact Jacobian, rtol {cfg.simulation.rtol:g}, step ceiling "
          f"{cfg.simulation.max_step_s:g} s")),
-        ("12.7 base", "not stated", "clamped (both base nodes)" if params.clamp_base else "free"),
+        ("12.7 base", "not stated", {"clamped": "clamped (both base nodes)",
+                                     "pinned": "pinned (the base bar turns about its midpoint)",
+                                     "free": "free"}[params.base_condition.value]),
         ("12.8 pressure units and C", "", "C = G^T, p in N/m, P = p / d_k in Pa"),
         ("12.9 depth of a tapered segment", "", "d_k = V_k / A_k0 (frustum volumes)"),
         ("12.10 taper law", "only the end widths", "linear"),
