@@ -36,13 +36,20 @@ class SpringState(eqx.Module):
 class SpringNetwork(ProbeableModel, MechanicalModel):
     """Point masses joined by linear springs, to each other (j >= 0) or to fixed anchors (j = -1),
     with viscous damping ``damping`` (N s/m) of every mass to ground. Springs at rest length make
-    the system exactly linear to first order: K = sum k e e^T per spring, assembled."""
+    the system exactly linear to first order: K = sum k e e^T per spring, assembled.
+
+    ``circulation`` C (2n, 2n) N/m adds a force -C (q - ``reference``): zero for the plain
+    network; a C that is not symmetric is a force field with no potential (a follower load, a
+    muscle whose force field is not a gradient), and the static stiffness of all coordinates is
+    then K_springs + C, not symmetric. (One class for both, so the tests share compilations.)"""
 
     mass: jax.Array  # (n,) kg
     ends: jax.Array = eqx.field(static=True)  # ((i, j), ...)
     anchors: jax.Array  # (springs, 2) m, used where j = -1
     stiffness: jax.Array  # (springs,) N/m
     rest_length: jax.Array  # (springs,) m
+    circulation: jax.Array  # (2n, 2n) N/m
+    reference: jax.Array  # (n, 2) m
     damping: float = 2.0
     probe_steps: int = eqx.field(static=True, default=200)
 
@@ -51,7 +58,7 @@ class SpringNetwork(ProbeableModel, MechanicalModel):
         return int(self.mass.shape[0])
 
     def _forces(self, pos):
-        f = jnp.zeros_like(pos)
+        f = self._extra_forces(pos)
         for s, (i, j) in enumerate(self.ends):
             other = self.anchors[s] if j < 0 else pos[j]
             d = pos[i] - other
@@ -61,6 +68,9 @@ class SpringNetwork(ProbeableModel, MechanicalModel):
             if j >= 0:
                 f = f.at[j].add(pull)
         return f
+
+    def _extra_forces(self, pos):
+        return -(self.circulation @ (pos - self.reference).ravel()).reshape(pos.shape)
 
     # ProbeableModel
     def site_point(self, state, site):
@@ -104,7 +114,7 @@ class SpringNetwork(ProbeableModel, MechanicalModel):
     def static_force_field(self, state, activation):
         return self._forces(state.positions).ravel()
 
-    def generalised_force(self, load):
+    def generalised_force(self, state, load):
         return jnp.ravel(load)
 
     def free_coordinates(self):
@@ -136,6 +146,8 @@ def _chain():
         anchors=jnp.asarray(np.stack([a for _, _, a, _ in springs])),
         stiffness=jnp.array([k for *_, k in springs]),
         rest_length=jnp.ones(len(springs)),
+        circulation=jnp.zeros((4, 4)),
+        reference=jnp.zeros((2, 2)),
     )
     state = SpringState(jnp.asarray(np.stack([np.zeros(2), x1]))[None],
                         jnp.zeros((1, 2, 2)))
@@ -183,6 +195,62 @@ def test_spring_chain_limits_match_closed_forms():
     np.testing.assert_allclose(np.asarray(short.stiffness()[0, 0]), k_inst, atol=SPRING_SHORT_RTOL * scale)
     long = linear_response_stiffness(model, state, act, [0], 5.0)
     np.testing.assert_allclose(np.asarray(long.stiffness()[0, 0]), k_rel0, atol=SPRING_LONG_RTOL * scale)
+
+
+def _circulatory_chain():
+    model, state, k0, k01, k1 = _chain()
+    # mass 1 pulls mass 0 sideways (+90 deg of its displacement) with no reaction, and mass 0
+    # feels a follower-like term of its own displacement: C is far from symmetric
+    c = np.zeros((4, 4))
+    c[0:2, 2:4] = 60.0 * np.array([[0.0, -1.0], [1.0, 0.0]])
+    c[0:2, 0:2] = 40.0 * np.array([[0.0, 1.0], [-1.0, 0.0]])
+    circ = eqx.tree_at(lambda m: (m.circulation, m.reference), model,
+                       (jnp.asarray(c), state.positions[0]))
+    k_all = np.block([[k0 + k01, -k01], [-k01, k1 + k01]]) + c
+    return circ, state, k_all
+
+
+# 2x2 inverses and a Schur complement of matrices with entries ~1e2 N/m; the old symmetrised
+# relaxed limit was off by 10 % on this chain
+CIRCULATORY_RTOL = 1e-10
+# long probe (5 s) against the relaxed limit: the transients decay as on the conservative chain
+CIRCULATORY_LONG_RTOL = 1e-7
+
+
+def test_limits_keep_the_asymmetric_part_of_a_non_conservative_model():
+    """Instantaneous K = the pushed mass's own block of K_springs + C; relaxed K = its Schur
+    complement, both not symmetric. The relaxed limit, the instantaneous limit and the long and
+    short probe agree with these closed forms, and the reported asymmetry is the closed form's."""
+    model, state, k_all = _circulatory_chain()
+    act = jnp.ones((1,))
+    schur = [k_all[:2, :2] - k_all[:2, 2:] @ np.linalg.solve(k_all[2:, 2:], k_all[2:, :2]),
+             k_all[2:, 2:] - k_all[2:, :2] @ np.linalg.solve(k_all[:2, :2], k_all[:2, 2:])]
+    rel = relaxed_limit(model, state, act, [0, 1])
+    inst = instantaneous_limit(model, state, act, [0, 1])
+    scale = np.abs(k_all).max()
+    for s in (0, 1):
+        np.testing.assert_allclose(np.asarray(rel.stiffness()[0, s]), schur[s],
+                                   atol=CIRCULATORY_RTOL * scale)
+        np.testing.assert_allclose(np.asarray(inst.stiffness()[0, s]),
+                                   k_all[2 * s:2 * s + 2, 2 * s:2 * s + 2], atol=CIRCULATORY_RTOL * scale)
+        np.testing.assert_allclose(np.asarray(rel.compliance[0, s]), np.linalg.inv(schur[s]),
+                                   rtol=CIRCULATORY_RTOL)
+        k_a = 0.5 * (schur[s] - schur[s].T)
+        np.testing.assert_allclose(float(rel.antisymmetric_norm[0, s, 0]),
+                                   np.linalg.norm(k_a) / np.linalg.norm(schur[s]), rtol=1e-8)
+    assert float(rel.antisymmetric_norm[0, 0, 0]) > 0.05  # the asymmetry is not small here
+    h = np.asarray(rel.hessian_antisymmetric_norm[0])
+    assert h > 0.05 and bool(rel.stable.all()) and not bool(rel.singular.any())
+    long = linear_response_stiffness(model, state, act, [0], 5.0)
+    np.testing.assert_allclose(np.asarray(long.stiffness()[0, 0]), schur[0],
+                               atol=CIRCULATORY_LONG_RTOL * scale)
+
+
+def test_conservative_chain_reports_no_asymmetry():
+    model, state, *_ = _chain()
+    rel = relaxed_limit(model, state, jnp.ones((1,)), [0, 1])
+    np.testing.assert_allclose(np.asarray(rel.antisymmetric_norm), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rel.hessian_antisymmetric_norm), 0.0, atol=1e-12)
 
 
 def test_limits_need_equations_of_motion():

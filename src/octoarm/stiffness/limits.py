@@ -61,16 +61,24 @@ about a state where Z^T Phi = 0,
 
 H is the reduced (Schur-complement) stiffness of the constrained static
 system: -dPhi/dq = -df/dq - sum_k p_s,k d^2 A_k / dq^2 projected onto the
-manifold, symmetric for conservative muscle forces. Then dx = S dq and
+manifold, symmetric for conservative forces (Phi the gradient of a potential:
+the arm's muscles at zero velocity, gravity, the static pressure). It is kept
+as it is, not symmetrised: a static force field with no potential
+(circulatory springs, follower loads, a muscle model whose force field is not
+a gradient) has an H with an antisymmetric part, and so has its point
+stiffness (``RelaxedLimit.antisymmetric_norm`` reports it, as the fit
+reports that of the probe estimate). Then dx = S dq and
 dF_v = J_v dq + E_v L, and K_rel = -dF_v dx^-1. For ``WITH_EXTERNAL`` at a
 static equilibrium dF = -L at the site (the static force balances the load
 exactly), so K_rel is the plain point stiffness; ``CONFIGURATION_ONLY``
 differs by the pressure's response to the load, -E B F.
 
-The relaxed limit exists where H is positive definite. Where it is not,
-:func:`relaxed_limit` returns NaN with ``singular`` set, rather than a
-meaningless inverse: its smallest eigenvalue is below ``rcond`` times its
-largest. Two cases occur on the arm. (i) Zero stiffness: an unactivated
+The relaxed limit exists where H is positive definite (u^T H u > 0 for every
+admissible u: the symmetric part H_s = (H + H^T)/2 is, which for a
+non-conservative H is sufficient for H u = Z^T L to have one solution, and
+makes it restoring). Where it is not, :func:`relaxed_limit` returns NaN with
+``singular`` set, rather than a meaningless inverse: the smallest eigenvalue
+of H_s is below ``rcond`` times its largest. Two cases occur on the arm. (i) Zero stiffness: an unactivated
 muscle below its optimal length exerts no force at all (MODEL.md 4.2, 4.5;
 the placeholder f_p is zero for lambda <= 1), so an unactivated arm (or
 part of one) is a mechanism held only by the constant-area constraint, H
@@ -105,6 +113,7 @@ from octoarm.model import geometry
 from octoarm.model.forces import acceleration, force_breakdown
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
+from octoarm.stiffness.ellipse import antisymmetric_norm
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.probe import check_sites
 
@@ -142,8 +151,10 @@ class MechanicalModel(eqx.Module):
         constraint force of the static multipliers; no damping, drag or external load."""
 
     @abc.abstractmethod
-    def generalised_force(self, load) -> Float[Array, " n"]:
-        """The load pytree (N) as a force on every generalised coordinate, flattened."""
+    def generalised_force(self, state, load) -> Float[Array, " n"]:
+        """The load pytree (N) as a force on every generalised coordinate at ``state``,
+        flattened: for nodal coordinates the load itself; for joint coordinates J(q)^T F, which
+        needs the state's configuration q."""
 
     @abc.abstractmethod
     def free_coordinates(self) -> np.ndarray:
@@ -180,7 +191,7 @@ class ArmMechanics(MechanicalModel):
         fb = force_breakdown(self.params, pos, jnp.zeros_like(pos), activation)
         return fb.static(False).ravel()
 
-    def generalised_force(self, load):
+    def generalised_force(self, state: ArmState, load):
         return jnp.ravel(load)
 
     def free_coordinates(self) -> np.ndarray:
@@ -241,9 +252,14 @@ class RelaxedLimit(eqx.Module):
     relaxed displacement per unit probe force F as ``model.point_load``
     applies it (with ``ForceSplit.EACH``, F on each node; NaN where
     singular). ``singular`` (T, S): the reduced stiffness H of the state is
-    not positive definite to within rcond (smallest eigenvalue <= rcond times
-    the largest). ``stable`` (T,): H positive definite.
-    ``hessian_eigenvalues`` (T, R), N/m: the spectrum of H (ascending).
+    not positive definite to within rcond (smallest eigenvalue of its
+    symmetric part <= rcond times the largest). ``stable`` (T,): H positive
+    definite. ``hessian_eigenvalues`` (T, R), N/m: the spectrum of the
+    symmetric part (H + H^T)/2 (ascending; that of H for a conservative
+    model). ``hessian_antisymmetric_norm`` (T,): ||(H - H^T)/2||_F / ||H||_F,
+    zero to round-off for a conservative model. ``antisymmetric_norm``
+    (T, S, V): ||(K - K^T)/2||_F / ||K||_F of the relaxed point stiffness
+    (the fit's measure, :mod:`octoarm.stiffness.fit`).
     ``equilibrium_residual`` (T,), N: max |Z^T Phi| over admissible
     directions, zero at a static equilibrium.
     """
@@ -253,6 +269,8 @@ class RelaxedLimit(eqx.Module):
     singular: Bool[Array, "T S"]
     stable: Bool[Array, " T"]
     hessian_eigenvalues: Float[Array, "T R"]
+    hessian_antisymmetric_norm: Float[Array, " T"]
+    antisymmetric_norm: Float[Array, "T S V"]
     equilibrium_residual: Float[Array, " T"]
 
     def stiffness(self, variant: int = 0) -> Float[Array, "T S 2 2"]:
@@ -353,7 +371,7 @@ class ReducedStatics(eqx.Module):
 
     ``force`` (m,) N: Phi at the free coordinates. ``jacobian`` (m, m) N/m:
     dPhi/dq. ``constraint_jacobian`` (c, m). ``basis`` (m, r): Z, orthonormal,
-    G Z = 0. ``hessian`` (r, r) N/m: H = -Z^T dPhi/dq Z, symmetrised.
+    G Z = 0. ``hessian`` (r, r) N/m: H = -Z^T dPhi/dq Z, not symmetrised.
     ``residual`` (c,): the constraint residuals c(q).
     """
 
@@ -397,7 +415,7 @@ def reduced_statics(mech: MechanicalModel, state, activation) -> ReducedStatics:
         g = jnp.zeros((0, free.size), dtype=q0.dtype)
         basis = jnp.eye(free.size, dtype=q0.dtype)
     h = -basis.T @ jac @ basis
-    return ReducedStatics(force, jac, g, basis, 0.5 * (h + h.T), res)
+    return ReducedStatics(force, jac, g, basis, h, res)
 
 
 @eqx.filter_jit
@@ -405,15 +423,18 @@ def _relaxed_one(model, mech, state, activation, sites, rcond):
     n_s = sites.shape[0]
     free = np.flatnonzero(mech.free_coordinates())
     rs = reduced_statics(mech, state, activation)
-    lam, vec = jnp.linalg.eigh(rs.hessian)
+    h = rs.hessian
+    lam = jnp.linalg.eigvalsh(0.5 * (h + h.T))  # ascending
     scale = jnp.max(jnp.abs(lam))
-    singular = lam[0] <= rcond * scale  # eigh: ascending
+    singular = lam[0] <= rcond * scale
+    # where singular, solve a harmless stand-in and mask the result below
+    h_solve = jnp.where(singular, jnp.eye(h.shape[0], dtype=h.dtype), h)
     col_site, dloads = _site_columns(model, sites)
     n = mech.configuration(state).shape[0]
 
     def column(site, dload):
-        b = rs.basis.T @ mech.generalised_force(dload)[free]
-        u = vec @ ((vec.T @ b) / lam)
+        b = rs.basis.T @ mech.generalised_force(state, dload)[free]
+        u = jnp.linalg.solve(h_solve, b)  # H itself, with its antisymmetric part
         dq = jnp.zeros(n, dtype=b.dtype).at[free].set(rs.basis @ u)
         return _site_outputs(model, mech, state, activation, site, dq, dload)
 
@@ -424,7 +445,10 @@ def _relaxed_one(model, mech, state, activation, sites, rcond):
     k = jnp.where(singular, nan, k)
     comp = jnp.where(singular, jnp.full_like(comp, jnp.nan), comp)
     eq_res = jnp.max(jnp.abs(rs.basis.T @ rs.force))
-    return k, comp, jnp.broadcast_to(singular, (n_s,)), lam[0] > 0, lam, eq_res
+    h_norm = jnp.linalg.norm(h)
+    h_anti = jnp.linalg.norm(0.5 * (h - h.T)) / jnp.where(h_norm > 0, h_norm, 1.0)
+    return (k, comp, jnp.broadcast_to(singular, (n_s,)), lam[0] > 0, lam, h_anti,
+            antisymmetric_norm(k), eq_res)
 
 
 def relaxed_limit(
@@ -447,7 +471,7 @@ def relaxed_limit(
         raise ValueError(f"rcond must be a float in (0, 1), got {rcond!r}")
     sites_j = jnp.asarray(check_sites(model, sites))
     mech = mechanics_of(model, mechanics)
-    k, comp, sing, stable, lam, eq_res = _stack_times(
+    k, comp, sing, stable, lam, h_anti, k_anti, eq_res = _stack_times(
         lambda st, act: _relaxed_one(model, mech, st, act, sites_j, rcond), states, activations
     )
-    return RelaxedLimit(k, comp, sing, stable, lam, eq_res)
+    return RelaxedLimit(k, comp, sing, stable, lam, h_anti, k_anti, eq_res)
