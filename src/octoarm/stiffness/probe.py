@@ -95,6 +95,51 @@ class ProbeResult(eqx.Module):
     tangent: Float[Array, "T S 2"]  # local unit tangent at t0
     forces: Float[Array, "D 2"]  # N, the applied forces
 
+    @classmethod
+    def from_arrays(
+        cls, dx, dF_static, point, tangent, forces, dF_static_variants=None
+    ) -> "ProbeResult":
+        """A probe result from plain arrays, for a simulator that can only export them.
+
+        ``dx`` (T, S, D, 2) m and ``dF_static`` (T, S, D, 2) N: pushed minus
+        unpushed site point and static force at the end of each probe run;
+        ``point`` and ``tangent`` (T, S, 2): the site point (m) and unit
+        tangent at t0; ``forces`` (D, 2) N: the applied probe forces;
+        ``dF_static_variants`` (T, S, D, V, 2), optional, with row 0 equal to
+        ``dF_static`` (default: that one definition). Checks shapes and
+        finiteness and names the culprit. Feed the result to
+        :func:`stiffness_field`.
+        """
+        arrs = {name: np.asarray(v, dtype=np.float64) for name, v in (
+            ("dx", dx), ("dF_static", dF_static), ("point", point), ("tangent", tangent),
+            ("forces", forces))}
+        d = arrs["dx"]
+        if d.ndim != 4 or d.shape[-1] != 2:
+            raise ValueError(f"dx must have shape (T, S, D, 2), got {d.shape}")
+        n_t, n_s, n_d, _ = d.shape
+        want = {"dF_static": (n_t, n_s, n_d, 2), "point": (n_t, n_s, 2),
+                "tangent": (n_t, n_s, 2), "forces": (n_d, 2)}
+        for name, shape in want.items():
+            if arrs[name].shape != shape:
+                raise ValueError(f"{name} must have shape {shape} (from dx {d.shape}), "
+                                 f"got {arrs[name].shape}")
+        if dF_static_variants is None:
+            variants = arrs["dF_static"][..., None, :]
+        else:
+            variants = np.asarray(dF_static_variants, dtype=np.float64)
+            if variants.ndim != 5 or variants.shape[:3] != (n_t, n_s, n_d) or variants.shape[-1] != 2:
+                raise ValueError(f"dF_static_variants must have shape ({n_t}, {n_s}, {n_d}, V, 2), "
+                                 f"got {variants.shape}")
+            if not np.array_equal(variants[..., 0, :], arrs["dF_static"]):
+                raise ValueError("dF_static_variants[..., 0, :] must equal dF_static")
+        for name, v in {**arrs, "dF_static_variants": variants}.items():
+            if not np.isfinite(v).all():
+                first = tuple(int(i) for i in np.argwhere(~np.isfinite(v))[0])
+                raise ValueError(f"{name} is not finite at index {first}")
+        return cls(jnp.asarray(d), jnp.asarray(arrs["dF_static"]), jnp.asarray(variants),
+                   jnp.asarray(arrs["point"]), jnp.asarray(arrs["tangent"]),
+                   jnp.asarray(arrs["forces"]))
+
 
 class StiffnessField(eqx.Module):
     """Fitted stiffness and ellipse metrics at every (time, site)."""
