@@ -20,6 +20,8 @@ every copy.
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -33,6 +35,19 @@ except ImportError as exc:  # pragma: no cover - depends on the installation
 
 from octoarm.stiffness.interface import ProbeableModel
 from octoarm.stiffness.limits import MechanicalModel
+
+
+def _standard_promotion(method):
+    """Trace ``method`` under JAX's standard dtype promotion: MJX mixes bool and float arrays,
+    which a caller's ``jax_numpy_dtype_promotion = strict`` (octoarm's tests) would refuse. The
+    setting is scoped to the call; nothing global changes."""
+
+    @functools.wraps(method)
+    def wrapped(*args, **kwargs):
+        with jax.numpy_dtype_promotion("standard"):
+            return method(*args, **kwargs)
+
+    return wrapped
 
 
 class MjxState(eqx.Module):
@@ -62,11 +77,13 @@ class MjxModel(ProbeableModel, MechanicalModel):
             d = d.replace(ctrl=jnp.asarray(activation).reshape(model.nu))
         return d
 
+    @_standard_promotion
     def _site_xy(self, qpos, site):
         d = mjx.kinematics(self.model, mjx.make_data(self.model).replace(qpos=qpos))
         ids = jnp.asarray(self.site_ids)
         return d.site_xpos[ids[site]][jnp.asarray(self.plane)]
 
+    @_standard_promotion
     def _xfrc(self, d, load):
         """xfrc_applied (nbody, 6) of the site forces ``load`` (S, 2) at the sites' positions."""
         f3 = jnp.zeros((self.n_sites, 3), dtype=load.dtype).at[:, jnp.asarray(self.plane)].set(load)
@@ -80,6 +97,7 @@ class MjxModel(ProbeableModel, MechanicalModel):
     def site_point(self, state: MjxState, site):
         return self._site_xy(state.qpos, site)
 
+    @_standard_promotion
     def site_tangent(self, state: MjxState, site):
         d = mjx.kinematics(self.model, mjx.make_data(self.model).replace(qpos=state.qpos))
         ids = jnp.asarray(self.site_ids)
@@ -99,6 +117,7 @@ class MjxModel(ProbeableModel, MechanicalModel):
         tau = self.static_force_field(state, activation)
         return jnp.linalg.pinv(self._jacobian(state.qpos, site).T) @ tau
 
+    @_standard_promotion
     def run(self, state: MjxState, activation, load, duration_s):
         model = self.model.tree_replace({"opt.timestep": duration_s / self.probe_steps})
 
@@ -116,11 +135,13 @@ class MjxModel(ProbeableModel, MechanicalModel):
     def at_rest(self, state: MjxState, q):
         return MjxState(q, jnp.zeros_like(state.qvel))
 
+    @_standard_promotion
     def acceleration(self, state: MjxState, activation, load):
         d = mjx.kinematics(self.model, self._data(self.model, state, activation))
         d = mjx.forward(self.model, d.replace(xfrc_applied=self._xfrc(d, load)))
         return d.qacc
 
+    @_standard_promotion
     def static_force_field(self, state: MjxState, activation):
         d = self._data(self.model, MjxState(state.qpos, jnp.zeros_like(state.qvel)), activation)
         d = mjx.forward(self.model, d)
