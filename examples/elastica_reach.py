@@ -95,7 +95,10 @@ def reach_dataset(spec: RodSpec, times_s, sites=None, executor=None) -> xr.Datas
     positions = np.stack([rod_outline(spec, st.positions) for st in states])
     ds["positions"] = (("time", "boundary", "side", "xy"), positions, {"units": "m"})
     ds["segment_activation"] = (("time", "segment"), np.stack(acts), {"units": "1"})
-    ds["bend_site"] = ("time", np.array([bend_site(spec, st.positions) for st in states]),
+    # as an index into the probed sites (the figures' convention); -1 if none or not probed
+    where = {int(s): i for i, s in enumerate(sites)}
+    ds["bend_site"] = ("time", np.array([where.get(bend_site(spec, st.positions), -1)
+                                         for st in states], dtype=np.int64),
                        {"units": "1", "long_name": "site of the bend point, -1 if none"})
     ds.attrs.update(simulator="PyElastica", probe_force_n=PROBE.force_n,
                     probe_duration_s=PROBE.duration_s, probe_directions=PROBE.n_directions)
