@@ -158,7 +158,7 @@ def mjx_arm(mujoco_k):
     one = MjxState(states.qpos[:1], states.qvel[:1])
     rel, t_rel = _timed(lambda: relaxed_limit(model, one, acts[:1], [0]))
     inst, t_inst = _timed(lambda: instantaneous_limit(model, one, acts[:1], [0]))
-    err = lambda a: float(np.abs(np.asarray(a) - k_exact).max() / np.abs(k_exact).max())  # noqa: E731
+    err = lambda a: float(np.abs(np.asarray(a) - k_exact).max() / np.abs(k_exact).max())
     return {"pairs": N_TIMES, "first_call_s": first, "warm_s": warm,
             "per_pair_ms": 1e3 * warm / N_TIMES, "K_rel_err_vs_closed_form": err(k),
             "K_rel_diff_vs_mujoco": float(np.abs(k - mujoco_k).max() / np.abs(mujoco_k).max()),
@@ -173,8 +173,8 @@ def cantilever_convergence():
     for n in (8, 16, 32, 64, 128):
         spec = RodSpec(n, 1.0, 0.05)
         rod = ElasticaRod(spec)
-        rel, wall = _timed(lambda: host_relaxed_limit(rod, [rod.straight_state()], [np.zeros(n)],
-                                                      [n - 1]))
+        rel, wall = _timed(lambda rod=rod, n=n: host_relaxed_limit(
+            rod, [rod.straight_state()], [np.zeros(n)], [n - 1]))
         k = np.asarray(rel.stiffness()[0, 0])
         eb, tim, axial = cantilever_stiffness(spec, n)
         dl = spec.element_length_m

@@ -81,7 +81,7 @@ class NumpySprings:
         load = np.zeros_like(state.positions)
         if push is not None:
             load[push.site] = push.force
-        n_steps = max(1, int(round(duration_s / self.step_s)))
+        n_steps = max(1, round(duration_s / self.step_s))
         h = duration_s / n_steps
 
         def rate(x, v):

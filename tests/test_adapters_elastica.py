@@ -26,14 +26,14 @@ import pytest
 
 pytest.importorskip("elastica")
 
-from octoarm.adapters.pyelastica import (  # noqa: E402
+from octoarm.adapters.pyelastica import (
     SHEAR_FACTOR,
     ElasticaRod,
     RodSpec,
     cantilever_stiffness,
 )
-from octoarm.stiffness.host import host_relaxed_limit, measure_host_stiffness  # noqa: E402
-from octoarm.stiffness.probe import ProbeSettings  # noqa: E402
+from octoarm.stiffness.host import host_relaxed_limit, measure_host_stiffness
+from octoarm.stiffness.probe import ProbeSettings
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 

@@ -19,8 +19,8 @@ import pytest
 
 pytest.importorskip("mujoco.mjx")
 
-from octoarm.adapters.mjx import MjxState, mjx_model  # noqa: E402
-from octoarm.stiffness.limits import relaxed_limit  # noqa: E402
+from octoarm.adapters.mjx import MjxState, mjx_model
+from octoarm.stiffness.limits import relaxed_limit
 
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "mujoco_two_link.py"
 

@@ -21,9 +21,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from octoarm.adapters.mujoco import MujocoModel  # noqa: E402
-from octoarm.stiffness.host import Push, host_relaxed_limit, probe_host  # noqa: E402
-from octoarm.stiffness.probe import ProbeSettings  # noqa: E402
+from octoarm.adapters.mujoco import MujocoModel
+from octoarm.stiffness.host import Push, host_relaxed_limit, probe_host
+from octoarm.stiffness.probe import ProbeSettings
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 

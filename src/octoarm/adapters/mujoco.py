@@ -125,7 +125,7 @@ class MujocoModel:
 
     def run(self, state: MujocoState, activation, push: Push | None, duration_s: float):
         m, d = self._load(state, activation)
-        n_steps = int(round(duration_s / m.opt.timestep))
+        n_steps = round(duration_s / m.opt.timestep)
         if n_steps < 1 or abs(n_steps * m.opt.timestep - duration_s) > 1e-9 * duration_s:
             raise ValueError(f"probe duration {duration_s!r} s is not a whole number of MuJoCo "
                              f"time steps ({m.opt.timestep!r} s)")

@@ -282,7 +282,7 @@ class ElasticaRod:
         built = self._load(state)
         self._apply(built, activation)
         dt = self.spec.timestep_s
-        n_steps = int(round(duration_s / dt))
+        n_steps = round(duration_s / dt)
         if n_steps < 1 or abs(n_steps * dt - duration_s) > 1e-9 * duration_s:
             raise ValueError(f"probe duration {duration_s!r} s is not a whole number of rod time "
                              f"steps ({dt!r} s)")
@@ -357,7 +357,7 @@ class ElasticaRod:
         every step, unpushed; return the states and activations at ``times_s`` (ascending,
         each a whole number of steps)."""
         dt = self.spec.timestep_s
-        steps = [int(round(t / dt)) for t in times_s]
+        steps = [round(t / dt) for t in times_s]
         if any(abs(k * dt - t) > 1e-9 * max(t, dt) for k, t in zip(steps, times_s)) or \
                 steps != sorted(steps) or steps[0] < 0:
             raise ValueError(f"times_s must be ascending whole numbers of rod time steps "

@@ -98,7 +98,7 @@ class ProbeResult(eqx.Module):
     @classmethod
     def from_arrays(
         cls, dx, dF_static, point, tangent, forces, dF_static_variants=None
-    ) -> "ProbeResult":
+    ) -> ProbeResult:
         """A probe result from plain arrays, for a simulator that can only export them.
 
         ``dx`` (T, S, D, 2) m and ``dF_static`` (T, S, D, 2) N: pushed minus
