@@ -129,15 +129,21 @@ class MujocoModel:
         if n_steps < 1 or abs(n_steps * m.opt.timestep - duration_s) > 1e-9 * duration_s:
             raise ValueError(f"probe duration {duration_s!r} s is not a whole number of MuJoCo "
                              f"time steps ({m.opt.timestep!r} s)")
-        if push is not None:
-            site = self._site_ids[push.site]
-            body = int(m.site_bodyid[site])
-            force = self._force3(push)
+        if push is None:  # the same split step as the pushed copies, so they differ by the push only
+            for _ in range(n_steps):
+                mujoco.mj_step1(m, d)
+                mujoco.mj_step2(m, d)
+            return MujocoState(d.qpos.copy(), d.qvel.copy(), d.act.copy())
+        site = self._site_ids[push.site]
+        body = int(m.site_bodyid[site])
+        fx, fy, fz = (float(v) for v in self._force3(push))
+        xfrc, p_site, p_com = d.xfrc_applied[body], d.site_xpos[site], d.xipos[body]
+        xfrc[:3] = fx, fy, fz
         for _ in range(n_steps):
             mujoco.mj_step1(m, d)  # positions and velocities: site_xpos, xipos of this step
-            if push is not None:
-                d.xfrc_applied[body, :3] = force
-                d.xfrc_applied[body, 3:] = np.cross(d.site_xpos[site] - d.xipos[body], force)
+            # torque (p_site - p_com) x F, written out (np.cross costs more than the step)
+            ax, ay, az = p_site[0] - p_com[0], p_site[1] - p_com[1], p_site[2] - p_com[2]
+            xfrc[3], xfrc[4], xfrc[5] = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx
             mujoco.mj_step2(m, d)
         return MujocoState(d.qpos.copy(), d.qvel.copy(), d.act.copy())
 
