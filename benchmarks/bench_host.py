@@ -5,9 +5,11 @@ Run: ``.venv/bin/python benchmarks/bench_host.py [--mjx] [--workers 2]`` (needs 
 
 One probe of one (time, site) is the paper's 17 runs (16 pushed, 1 unpushed; the JAX engine
 and the host driver share the unpushed run among the sites of a time, so a (time, site)
-costs 16 + 1/S runs) of F_ext = 10 mN for dt_probe = 2 ms. In the same run:
+costs 16 + 1/S runs) of F_ext = 10 mN for dt_probe = 2 ms. The runs are timed alone
+(``probe`` / ``probe_host``); the fit and ellipse metrics, the same function for every model,
+are timed once apart. In the same run:
 
-1. octoarm's arm (JAX engine, ``measure_stiffness``): the reaching arm of
+1. octoarm's arm (JAX engine, ``probe``): the reaching arm of
    ``configs/reaching.toml`` (N = 20, 16 Rodas4 steps per probe), bent, half activated,
    4 times x 20 sites; first call (compilation) and warm call apart.
 2. PyElastica (``octoarm.adapters.pyelastica``): the tapered reach rod of
@@ -46,9 +48,9 @@ import numpy as np
 import octoarm
 from octoarm.model.params import tapered_arm
 from octoarm.model.posture import ArmState, BentPosture, bent_state
-from octoarm.stiffness.host import host_relaxed_limit, measure_host_stiffness
+from octoarm.stiffness.host import host_relaxed_limit, measure_host_stiffness, probe_host
 from octoarm.stiffness.interface import OctopusArmModel
-from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
+from octoarm.stiffness.probe import ProbeSettings, probe, stiffness_field
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
@@ -73,14 +75,17 @@ def octoarm_arm():
     sites = np.arange(20)
 
     def go():
-        f = measure_stiffness(model, states, acts, sites, PROBE, progress=False)
-        jax.block_until_ready(f.K)
-        return f
+        r = probe(model, states, acts, sites, PROBE, progress=False)
+        jax.block_until_ready(r.dx)
+        return r
 
     _, first = _timed(go)
-    _, warm = _timed(go)
+    result, warm = _timed(go)
+    stiffness_field(result)  # compile the fit once
+    _, fit = _timed(lambda: jax.block_until_ready(stiffness_field(result).K))
     n = N_TIMES * len(sites)
-    return {"pairs": n, "first_call_s": first, "warm_s": warm, "per_pair_ms": 1e3 * warm / n}
+    return {"pairs": n, "first_call_s": first, "warm_s": warm, "per_pair_ms": 1e3 * warm / n,
+            "fit_s": fit}
 
 
 def elastica_rod(workers: int):
@@ -94,12 +99,12 @@ def elastica_rod(workers: int):
                                 lambda t: er.activation_at(er.REACH_ROD, t), times)
     sites = np.arange(rod.n_sites)
     measure_host_stiffness(rod, states[:1], acts[:1], [0], PROBE)  # numba and fit warm-up
-    serial, t_serial = _timed(lambda: measure_host_stiffness(rod, states, acts, sites, PROBE))
+    serial, t_serial = _timed(lambda: probe_host(rod, states, acts, sites, PROBE))
     with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(abs, range(workers)))  # start the workers
         measure_host_stiffness(rod, states[:1], acts[:1], [0], PROBE, executor=pool)  # warm-up
-        par, t_par = _timed(lambda: measure_host_stiffness(rod, states, acts, sites, PROBE,
-                                                           executor=pool))
-    assert np.array_equal(np.asarray(par.K), np.asarray(serial.K))
+        par, t_par = _timed(lambda: probe_host(rod, states, acts, sites, PROBE, executor=pool))
+    assert np.array_equal(np.asarray(par.dx), np.asarray(serial.dx))
     n = len(times) * len(sites)
     return {"pairs": n, "serial_s": t_serial, "pool_s": t_par, "workers": workers,
             "per_pair_ms": 1e3 * t_serial / n, "per_pair_pool_ms": 1e3 * t_par / n}
@@ -111,12 +116,13 @@ def mujoco_arm():
     arm = mt.TwoLinkArm(gravity=True)
     q = np.array([0.4, 1.2])
     model, state = arm.model(q)
-    states, acts = [state] * N_TIMES, [np.zeros(0)] * N_TIMES
+    n = 4 * N_TIMES
+    states, acts = [state] * n, [np.zeros(0)] * n
     measure_host_stiffness(model, states[:1], acts[:1], [0], PROBE)
-    field, wall = _timed(lambda: measure_host_stiffness(model, states, acts, [0], PROBE))
-    k = np.asarray(field.K[0, 0])
+    result, wall = _timed(lambda: probe_host(model, states, acts, [0], PROBE))
+    k = np.asarray(stiffness_field(result).K[0, 0])
     k_exact = arm.hand_stiffness(q)
-    return {"pairs": N_TIMES, "serial_s": wall, "per_pair_ms": 1e3 * wall / N_TIMES,
+    return {"pairs": n, "serial_s": wall, "per_pair_ms": 1e3 * wall / n,
             "K_rel_err_vs_closed_form": float(np.abs(k - k_exact).max() / np.abs(k_exact).max()),
             "K": k.tolist()}
 
@@ -129,7 +135,7 @@ def numpy_springs():
     model, state, _ = hs.two_mass_chain(hs.CIRCULATION)
     model = dataclasses.replace(model, step_s=1e-4)
     states, acts = [state] * N_TIMES, [1.0] * N_TIMES
-    _, wall = _timed(lambda: measure_host_stiffness(model, states, acts, [0, 1], PROBE))
+    _, wall = _timed(lambda: probe_host(model, states, acts, [0, 1], PROBE))
     n = 2 * N_TIMES
     return {"pairs": n, "serial_s": wall, "per_pair_ms": 1e3 * wall / n}
 
@@ -147,13 +153,13 @@ def mjx_arm(mujoco_k):
     acts = jnp.zeros((N_TIMES, 0))
 
     def go():
-        f = measure_stiffness(model, states, acts, [0], PROBE, progress=False)
-        jax.block_until_ready(f.K)
-        return f
+        r = probe(model, states, acts, [0], PROBE, progress=False)
+        jax.block_until_ready(r.dx)
+        return r
 
     _, first = _timed(go)
-    field, warm = _timed(go)
-    k = np.asarray(field.K[0, 0])
+    result, warm = _timed(go)
+    k = np.asarray(stiffness_field(result).K[0, 0])
     k_exact = arm.hand_stiffness(q)
     one = MjxState(states.qpos[:1], states.qvel[:1])
     rel, t_rel = _timed(lambda: relaxed_limit(model, one, acts[:1], [0]))
@@ -228,7 +234,9 @@ def main():
               f"{x['K_rel_diff_vs_mujoco']:.1e}; relaxed limit {x['relaxed_rel_err']:.1e} "
               f"({x['relaxed_limit_first_call_s']:.1f} s), instantaneous "
               f"{x['instantaneous_rel_err']:.1e} ({x['instantaneous_first_call_s']:.1f} s)")
-    print(f"MuJoCo K vs closed form: {m['K_rel_err_vs_closed_form']:.1e}")
+    print(f"MuJoCo K vs closed form: {m['K_rel_err_vs_closed_form']:.1e}; the fit and ellipse "
+          f"metrics of the arm's {res['octoarm_arm']['pairs']} pairs: "
+          f"{res['octoarm_arm']['fit_s'] * 1e3:.1f} ms")
     print("\n| n | tip K_yy (N/m) | vs Euler-Bernoulli | vs Timoshenko | vs clamped-half-element |"
           " axial vs EA/L |")
     print("| --- | --- | --- | --- | --- | --- |")
