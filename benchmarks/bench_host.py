@@ -55,7 +55,7 @@ from octoarm.stiffness.probe import ProbeSettings, probe, stiffness_field
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 
-PROBE = ProbeSettings(force_n=0.01, duration_s=0.002)
+PROBE = ProbeSettings(force_n=0.01, interval_s=0.002)
 N_TIMES = 4
 
 
@@ -199,12 +199,12 @@ def main():
     ap.add_argument("--mjx", action="store_true", help="also the MJX adapter (slow to compile)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    jax.config.update("jax_enable_x64", True)
+    octoarm.enable_x64()
     load = os.getloadavg()
     print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, numpy {np.__version__}, "
           f"{platform.machine()}, {os.cpu_count()} cores, load average {load[0]:.2f} at the start")
     res = {"load_average_start": load[0], "probe": {"force_n": PROBE.force_n,
-                                                   "duration_s": PROBE.duration_s}}
+                                                   "interval_s": PROBE.interval_s}}
     res["octoarm_arm"] = octoarm_arm()
     res["pyelastica"] = elastica_rod(args.workers)
     res["mujoco"] = mujoco_arm()

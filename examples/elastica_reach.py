@@ -24,11 +24,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+import octoarm
 from octoarm.adapters.pyelastica import ElasticaRod, RodSpec
 from octoarm.experiments.reaching import stiffness_dataset
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.stiffness.host import measure_host_stiffness
 from octoarm.stiffness.probe import ProbeSettings
+
+octoarm.enable_x64()  # a program using octoarm turns on 64-bit floats itself
 
 #: The rod: 0.24 m like the reaching arm (configs/reaching.toml), 12 elements, radius 7.5 mm at
 #: the base to 2 mm at the tip, soft tissue (E = 100 kPa, density of water), curled through
@@ -41,7 +44,7 @@ REACH_ROD = RodSpec(
 )
 WAVE_SPEED_M_S = 0.24  # the front crosses the rod in 1 s, as the paper's wave
 WAVE_RISE_S = 0.02  # tau of the sigmoid front (configs/reaching.toml)
-PROBE = ProbeSettings(force_n=0.01, duration_s=0.002)  # the paper's force, octoarm's interval
+PROBE = ProbeSettings(force_n=0.01, interval_s=0.002)  # the paper's force, octoarm's interval
 
 
 def activation_at(spec: RodSpec, t_s: float) -> np.ndarray:
@@ -101,7 +104,7 @@ def reach_dataset(spec: RodSpec, times_s, sites=None, executor=None) -> xr.Datas
                                          for st in states], dtype=np.int64),
                        {"units": "1", "long_name": "site of the bend point, -1 if none"})
     ds.attrs.update(simulator="PyElastica", probe_force_n=PROBE.force_n,
-                    probe_duration_s=PROBE.duration_s, probe_directions=PROBE.n_directions)
+                    probe_interval_s=PROBE.interval_s, probe_directions=PROBE.n_directions)
     return ds
 
 

@@ -28,8 +28,11 @@ import dataclasses
 
 import numpy as np
 
+import octoarm
 from octoarm.stiffness.host import Push, host_relaxed_limit, measure_host_stiffness
 from octoarm.stiffness.probe import ProbeSettings
+
+octoarm.enable_x64()  # a program using octoarm turns on 64-bit floats itself
 
 
 @dataclasses.dataclass(frozen=True)

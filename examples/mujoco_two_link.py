@@ -26,9 +26,12 @@ import dataclasses
 
 import numpy as np
 
+import octoarm
 from octoarm.adapters.mujoco import MujocoModel
 from octoarm.stiffness.host import host_relaxed_limit, measure_host_stiffness
 from octoarm.stiffness.probe import ProbeSettings
+
+octoarm.enable_x64()  # a program using octoarm turns on 64-bit floats itself
 
 GRAVITY_M_S2 = 9.81
 
@@ -117,7 +120,7 @@ class TwoLinkArm:
 
 
 #: The probe of the example: 10 mN for 20 ms (200 steps of 0.1 ms).
-PROBE = ProbeSettings(force_n=0.01, duration_s=0.02)
+PROBE = ProbeSettings(force_n=0.01, interval_s=0.02)
 
 
 def main(verbose: bool = True) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:

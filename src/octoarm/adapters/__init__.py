@@ -1,7 +1,8 @@
 """Adapters that let octoarm probe other simulators (issue 18).
 
-Each is a module of its own, imported only when asked for, so that octoarm
-imports without the simulators installed:
+Each is a module of its own that imports its simulator on first use, so
+that every module of octoarm imports without the simulators installed (a
+use without them raises an ImportError naming the extra):
 
 * :mod:`octoarm.adapters.pyelastica`: a planar Cosserat rod of PyElastica
   (extra ``elastica``), a :class:`~octoarm.stiffness.host.HostProbeable`;

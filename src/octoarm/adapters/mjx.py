@@ -21,20 +21,24 @@ every copy.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-try:
-    import mujoco
-    from mujoco import mjx
-except ImportError as exc:  # pragma: no cover - depends on the installation
-    raise ImportError("octoarm.adapters.mjx needs MJX: pip install 'octoarm[mjx]'") from exc
-
 from octoarm.stiffness.interface import ProbeableModel
 from octoarm.stiffness.limits import MechanicalModel
+
+
+def _mjx():
+    """The ``mujoco.mjx`` module, imported on first use (importing this module needs no MJX)."""
+    try:
+        from mujoco import mjx
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ImportError("octoarm.adapters.mjx needs MJX: pip install 'octoarm[mjx]'") from exc
+    return mjx
 
 
 def _standard_promotion(method):
@@ -60,7 +64,7 @@ class MjxState(eqx.Module):
 class MjxModel(ProbeableModel, MechanicalModel):
     """A planar MuJoCo model through MJX (module docstring). Build with :func:`mjx_model`."""
 
-    model: mjx.Model
+    model: Any  # mujoco.mjx.Model
     site_ids: tuple[int, ...] = eqx.field(static=True)
     site_bodies: tuple[int, ...] = eqx.field(static=True)
     plane: tuple[int, int] = eqx.field(static=True, default=(0, 1))
@@ -71,7 +75,7 @@ class MjxModel(ProbeableModel, MechanicalModel):
         return len(self.site_ids)
 
     def _data(self, model, state: MjxState, activation):
-        d = mjx.make_data(model)
+        d = _mjx().make_data(model)
         d = d.replace(qpos=state.qpos, qvel=state.qvel)
         if model.nu:
             d = d.replace(ctrl=jnp.asarray(activation).reshape(model.nu))
@@ -79,7 +83,7 @@ class MjxModel(ProbeableModel, MechanicalModel):
 
     @_standard_promotion
     def _site_xy(self, qpos, site):
-        d = mjx.kinematics(self.model, mjx.make_data(self.model).replace(qpos=qpos))
+        d = _mjx().kinematics(self.model, _mjx().make_data(self.model).replace(qpos=qpos))
         ids = jnp.asarray(self.site_ids)
         return d.site_xpos[ids[site]][jnp.asarray(self.plane)]
 
@@ -99,7 +103,7 @@ class MjxModel(ProbeableModel, MechanicalModel):
 
     @_standard_promotion
     def site_tangent(self, state: MjxState, site):
-        d = mjx.kinematics(self.model, mjx.make_data(self.model).replace(qpos=state.qpos))
+        d = _mjx().kinematics(self.model, _mjx().make_data(self.model).replace(qpos=state.qpos))
         ids = jnp.asarray(self.site_ids)
         axis = d.site_xmat[ids[site]][jnp.asarray(self.plane), 0]
         return axis / jnp.linalg.norm(axis)
@@ -122,8 +126,8 @@ class MjxModel(ProbeableModel, MechanicalModel):
         model = self.model.tree_replace({"opt.timestep": duration_s / self.probe_steps})
 
         def step(d, _):
-            d = mjx.kinematics(model, d)
-            return mjx.step(model, d.replace(xfrc_applied=self._xfrc(d, load))), None
+            d = _mjx().kinematics(model, d)
+            return _mjx().step(model, d.replace(xfrc_applied=self._xfrc(d, load))), None
 
         d, _ = jax.lax.scan(step, self._data(model, state, activation), None, length=self.probe_steps)
         return MjxState(d.qpos, d.qvel)
@@ -137,14 +141,14 @@ class MjxModel(ProbeableModel, MechanicalModel):
 
     @_standard_promotion
     def acceleration(self, state: MjxState, activation, load):
-        d = mjx.kinematics(self.model, self._data(self.model, state, activation))
-        d = mjx.forward(self.model, d.replace(xfrc_applied=self._xfrc(d, load)))
+        d = _mjx().kinematics(self.model, self._data(self.model, state, activation))
+        d = _mjx().forward(self.model, d.replace(xfrc_applied=self._xfrc(d, load)))
         return d.qacc
 
     @_standard_promotion
     def static_force_field(self, state: MjxState, activation):
         d = self._data(self.model, MjxState(state.qpos, jnp.zeros_like(state.qvel)), activation)
-        d = mjx.forward(self.model, d)
+        d = _mjx().forward(self.model, d)
         return d.qfrc_passive + d.qfrc_actuator - d.qfrc_bias
 
     def generalised_force(self, state: MjxState, load):
@@ -158,6 +162,9 @@ class MjxModel(ProbeableModel, MechanicalModel):
 def mjx_model(xml: str, sites: tuple[str, ...], plane: tuple[int, int] = (0, 1),
               probe_steps: int = 20) -> MjxModel:
     """An :class:`MjxModel` of an MJCF text probed at the named sites."""
+    import mujoco  # present wherever mujoco.mjx is
+
+    _mjx()
     m = mujoco.MjModel.from_xml_string(xml)
     if m.nq != m.nv:
         raise ValueError(f"MjxModel needs hinge or slide joints only (nq = nv), got nq = {m.nq}, "
@@ -166,5 +173,5 @@ def mjx_model(xml: str, sites: tuple[str, ...], plane: tuple[int, int] = (0, 1),
     missing = [n for n, i in zip(sites, ids) if i < 0]
     if missing or not sites:
         raise ValueError(f"mjx_model: no site named {missing or '(none given)'} in the model")
-    return MjxModel(mjx.put_model(m), tuple(ids), tuple(int(m.site_bodyid[i]) for i in ids),
+    return MjxModel(_mjx().put_model(m), tuple(ids), tuple(int(m.site_bodyid[i]) for i in ids),
                     tuple(plane), probe_steps)

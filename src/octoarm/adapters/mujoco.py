@@ -36,12 +36,17 @@ import dataclasses
 
 import numpy as np
 
-try:
-    import mujoco
-except ImportError as exc:  # pragma: no cover - depends on the installation
-    raise ImportError("octoarm.adapters.mujoco needs MuJoCo: pip install 'octoarm[mujoco]'") from exc
-
 from octoarm.stiffness.host import Push
+
+
+def _mujoco():
+    """The ``mujoco`` module, imported on first use (importing this module needs no MuJoCo)."""
+    try:
+        import mujoco
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ImportError("octoarm.adapters.mujoco needs MuJoCo: pip install "
+                          "'octoarm[mujoco]'") from exc
+    return mujoco
 
 #: One MjModel and MjData per MJCF text and process: built on first use, so that a model pickles
 #: as its text and each worker of a process pool builds its own copy once.
@@ -51,8 +56,8 @@ _COMPILED: dict[str, tuple[object, object]] = {}
 def compiled(xml: str):
     """(MjModel, MjData) of an MJCF text, cached per process."""
     if xml not in _COMPILED:
-        model = mujoco.MjModel.from_xml_string(xml)
-        _COMPILED[xml] = (model, mujoco.MjData(model))
+        model = _mujoco().MjModel.from_xml_string(xml)
+        _COMPILED[xml] = (model, _mujoco().MjData(model))
     return _COMPILED[xml]
 
 
@@ -82,7 +87,8 @@ class MujocoModel:
         if m.nq != m.nv:
             raise ValueError(f"MujocoModel needs hinge or slide joints only (nq = nv), got nq = "
                              f"{m.nq}, nv = {m.nv}")
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name) for name in self.sites]
+        mj = _mujoco()
+        ids = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_SITE, name) for name in self.sites]
         missing = [n for n, i in zip(self.sites, ids) if i < 0]
         if missing or not self.sites:
             raise ValueError(f"MujocoModel: no site named {missing or '(none given)'} in the model")
@@ -110,7 +116,7 @@ class MujocoModel:
 
     def _load(self, state: MujocoState, activation, velocities: bool = True):
         m, d = self._compiled()
-        mujoco.mj_resetData(m, d)
+        _mujoco().mj_resetData(m, d)
         d.qpos[:] = state.qpos
         d.qvel[:] = state.qvel if velocities else 0.0
         d.act[:] = state.act
@@ -129,10 +135,11 @@ class MujocoModel:
         if n_steps < 1 or abs(n_steps * m.opt.timestep - duration_s) > 1e-9 * duration_s:
             raise ValueError(f"probe duration {duration_s!r} s is not a whole number of MuJoCo "
                              f"time steps ({m.opt.timestep!r} s)")
+        step1, step2 = _mujoco().mj_step1, _mujoco().mj_step2
         if push is None:  # the same split step as the pushed copies, so they differ by the push only
             for _ in range(n_steps):
-                mujoco.mj_step1(m, d)
-                mujoco.mj_step2(m, d)
+                step1(m, d)
+                step2(m, d)
             return MujocoState(d.qpos.copy(), d.qvel.copy(), d.act.copy())
         site = self._site_ids[push.site]
         body = int(m.site_bodyid[site])
@@ -140,34 +147,34 @@ class MujocoModel:
         xfrc, p_site, p_com = d.xfrc_applied[body], d.site_xpos[site], d.xipos[body]
         xfrc[:3] = fx, fy, fz
         for _ in range(n_steps):
-            mujoco.mj_step1(m, d)  # positions and velocities: site_xpos, xipos of this step
+            step1(m, d)  # positions and velocities: site_xpos, xipos of this step
             # torque (p_site - p_com) x F, written out (np.cross costs more than the step)
             ax, ay, az = p_site[0] - p_com[0], p_site[1] - p_com[1], p_site[2] - p_com[2]
             xfrc[3], xfrc[4], xfrc[5] = ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx
-            mujoco.mj_step2(m, d)
+            step2(m, d)
         return MujocoState(d.qpos.copy(), d.qvel.copy(), d.act.copy())
 
     def site_point(self, state: MujocoState, site: int) -> np.ndarray:
         m, d = self._load(state, np.zeros(self._compiled()[0].nu))
-        mujoco.mj_kinematics(m, d)
+        _mujoco().mj_kinematics(m, d)
         return d.site_xpos[self._site_ids[site], list(self.plane)].copy()
 
     def site_tangent(self, state: MujocoState, site: int) -> np.ndarray:
         """The site frame's local x axis in the plane, normalised."""
         m, d = self._load(state, np.zeros(self._compiled()[0].nu))
-        mujoco.mj_kinematics(m, d)
+        _mujoco().mj_kinematics(m, d)
         axis = d.site_xmat[self._site_ids[site]].reshape(3, 3)[list(self.plane), 0]
         return axis / np.linalg.norm(axis)
 
     def _jacobian(self, m, d, site: int) -> np.ndarray:
         jacp = np.zeros((3, m.nv))
-        mujoco.mj_jacSite(m, d, jacp, None, self._site_ids[site])
+        _mujoco().mj_jacSite(m, d, jacp, None, self._site_ids[site])
         return jacp[list(self.plane)]
 
     def static_generalised_force(self, state: MujocoState, activation) -> np.ndarray:
         """tau_s (nv,): qfrc_passive + qfrc_actuator - qfrc_bias at zero velocity (N, N m)."""
         m, d = self._load(state, activation, velocities=False)
-        mujoco.mj_forward(m, d)
+        _mujoco().mj_forward(m, d)
         return d.qfrc_passive + d.qfrc_actuator - d.qfrc_bias
 
     def static_site_force(self, state: MujocoState, activation, site: int) -> np.ndarray:
@@ -188,8 +195,8 @@ class MujocoModel:
 
     def generalised_force(self, state: MujocoState, site: int, force) -> np.ndarray:
         m, d = self._load(state, np.zeros(self._compiled()[0].nu))
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+        _mujoco().mj_kinematics(m, d)
+        _mujoco().mj_comPos(m, d)
         return self._jacobian(m, d, site).T @ np.asarray(force, dtype=np.float64)
 
     def free_coordinates(self) -> np.ndarray:

@@ -44,16 +44,11 @@ steps, the same for every copy.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-
-try:
-    import elastica as ea
-except ImportError as exc:  # pragma: no cover - depends on the installation
-    raise ImportError("octoarm.adapters.pyelastica needs PyElastica: pip install "
-                      "'octoarm[elastica]'") from exc
 
 from octoarm.stiffness.host import Push
 
@@ -149,27 +144,39 @@ def director_angles(directors: np.ndarray) -> np.ndarray:
     return np.arctan2(directors[2, 1], directors[2, 0])
 
 
-class _NodePush(ea.NoForces):
-    """Adds ``buffer[:3]`` (N) to the external force of node ``int(buffer[3])`` at every stage."""
+@functools.cache
+def _elastica():
+    """(elastica, the node-push forcing class, the simulator class), built on first use:
+    importing this module needs no PyElastica."""
+    try:
+        import elastica as ea
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ImportError("octoarm.adapters.pyelastica needs PyElastica: pip install "
+                          "'octoarm[elastica]'") from exc
 
-    def __init__(self, buffer: np.ndarray):
-        super().__init__()
-        self.buffer = buffer
+    class NodePush(ea.NoForces):
+        """Adds ``buffer[:3]`` (N) to the external force of node ``int(buffer[3])`` at every
+        stage."""
 
-    def apply_forces(self, system, time=0.0):
-        system.external_forces[:, int(self.buffer[3])] += self.buffer[:3]
+        def __init__(self, buffer: np.ndarray):
+            super().__init__()
+            self.buffer = buffer
 
+        def apply_forces(self, system, time=0.0):
+            system.external_forces[:, int(self.buffer[3])] += self.buffer[:3]
 
-class _Simulator(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.Damping):
-    pass
+    class Simulator(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.Damping):
+        pass
+
+    return ea, NodePush, Simulator
 
 
 @dataclasses.dataclass
 class _Built:
-    simulator: _Simulator
-    rod: ea.CosseratRod
+    simulator: object  # the PyElastica system collection
+    rod: object  # elastica.CosseratRod
     push: np.ndarray  # (4,): force (3,) N and node index
-    stepper: ea.PositionVerlet
+    stepper: object  # elastica.PositionVerlet
     shear0: np.ndarray  # (3, 3, n) passive shear/stretch matrices
     bend0: np.ndarray  # (3, 3, n - 1) passive bend matrices
     applied: np.ndarray | None = None  # the activation the rod's material now has
@@ -181,19 +188,20 @@ _BUILT: dict[RodSpec, _Built] = {}
 
 def _build(spec: RodSpec) -> _Built:
     if spec not in _BUILT:
+        ea, node_push, simulator = _elastica()
         kwargs = {} if spec.shear_modulus_pa is None else {"shear_modulus": spec.shear_modulus_pa}
         rod = ea.CosseratRod.straight_rod(
             spec.n_elements, np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]),
             spec.length_m, spec.radii_m, spec.density_kg_m3, youngs_modulus=spec.youngs_modulus_pa,
             **kwargs,
         )
-        sim = _Simulator()
+        sim = simulator()
         sim.append(rod)
         sim.constrain(rod).using(ea.OneEndFixedBC, constrained_position_idx=(0,),
                                  constrained_director_idx=(0,))
         push = np.zeros(4)
         push[3] = spec.n_elements
-        sim.add_forcing_to(rod).using(_NodePush, buffer=push)
+        sim.add_forcing_to(rod).using(node_push, buffer=push)
         if spec.damping_per_s > 0:
             sim.dampen(rod).using(ea.AnalyticalLinearDamper, uniform_damping_constant=spec.damping_per_s,
                                   time_step=spec.timestep_s)

@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from octoarm.runtime import require_x64
 from octoarm.stiffness.limits import DEFAULT_RCOND, RelaxedLimit
 from octoarm.stiffness.probe import (
     ProbeResult,
@@ -216,6 +217,7 @@ def probe_host(
     Returns a :class:`ProbeResult` with one static-force definition (V = 1).
     Raises :class:`ProbeUnstable` where a run ends non-finite.
     """
+    require_x64("probe_host")
     if not isinstance(model, HostProbeable):
         raise TypeError(f"{type(model).__name__} does not implement HostProbeable (run, "
                         "site_point, site_tangent, static_site_force, n_sites)")
@@ -227,7 +229,7 @@ def probe_host(
     sites_np = check_host_sites(model, sites)
     site_tuple = tuple(int(s) for s in sites_np)
     forces = np.asarray(settings.force_n * probe_directions(settings.n_directions))
-    duration = float(settings.duration_s)
+    duration = float(settings.interval_s)
     ex = SerialExecutor() if executor is None else executor
     unpushed = [ex.submit(unpushed_task, model, st, act, site_tuple, duration)
                 for st, act in zip(states, activations)]
@@ -348,6 +350,7 @@ def host_relaxed_limit(
     ``rcond``: as :func:`octoarm.stiffness.limits.relaxed_limit`. Returns
     the JAX limits' :class:`RelaxedLimit` (one static-force definition, V = 1).
     """
+    require_x64("host_relaxed_limit")
     if not isinstance(model, HostMechanics):
         raise TypeError(f"{type(model).__name__} exposes no statics: implement HostMechanics "
                         "(configuration, at_rest, static_force_field, generalised_force, "

@@ -111,6 +111,7 @@ class ProbeResult(eqx.Module):
         finiteness and names the culprit. Feed the result to
         :func:`stiffness_field`.
         """
+        require_x64("ProbeResult.from_arrays")
         arrs = {name: np.asarray(v, dtype=np.float64) for name, v in (
             ("dx", dx), ("dF_static", dF_static), ("point", point), ("tangent", tangent),
             ("forces", forces))}
