@@ -20,8 +20,11 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
+# the test extras: pytest and the simulators octoarm's adapters probe (their tests run in CI)
+EXTRAS := test,elastica,mujoco,mjx
+
 $(STAMP): pyproject.toml constraints.txt | $(PY)
-	$(PY) $(PIP_INSTALL) -e ".[test]"
+	$(PY) $(PIP_INSTALL) -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)
