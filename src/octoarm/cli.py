@@ -6,6 +6,7 @@ Usage::
     octoarm plot-arm OUT.nc -o DIR [--snapshots N] [--fps FPS] [--max-frames M]
     octoarm reproduce -o DIR [--quick] [--studies NAMES] [--config FILE] [--workers 1|2]
     octoarm STUDY -o DIR [--config FILE] [--quick] [--set KEY=VALUE] [--no-figures] ...
+    octoarm sweep SWEEP.toml -o DIR [--serial | --scheduler ADDRESS] [--workers N] [--zarr]
 
 ``simulate`` loads a configuration (:mod:`octoarm.io.config`), runs
 :func:`~octoarm.sim.simulate.simulate` with its progress bar, and writes the
@@ -18,7 +19,10 @@ segment coloured by the mean activation of its four muscles.
 One subcommand per study of the registry
 (:data:`octoarm.experiments.registry.ENTRIES`), all with the same options,
 each run by :func:`~octoarm.experiments.common.run_study`; ``reproduce`` runs
-them all and writes the report.
+them all and writes the report. ``sweep`` runs a simulation or a study over
+the points of a sweep file (:mod:`octoarm.sweeps`) on a local Dask cluster,
+an existing one (``--scheduler``) or in process (``--serial``), and exits
+with :data:`EXIT_POINTS_FAILED` when some points failed.
 
 This module imports no JAX until a command runs (``octoarm --help`` is
 fast); :func:`main` then sets what octoarm needs in JAX
@@ -259,6 +263,72 @@ def run_reproduce(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- sweep
+
+#: Exit status of a sweep that finished with some points failed (each recorded in DIR).
+EXIT_POINTS_FAILED = 1
+
+
+def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", type=Path, help="sweep file (TOML): base, axes, summary")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder: points/, sweep.nc, sweep_summary.json, figures/")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786); "
+                            "DIR must be on a file system its workers share")
+    where.add_argument("--serial", action="store_true",
+                       help="run the points one after the other in this process")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="worker processes of the local cluster (default: one per core)")
+    parser.add_argument("--recompute", action="store_true", help="recompute every point")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="rerun the points recorded as failed")
+    parser.add_argument("--zarr", action="store_true", help="also write DIR/sweep.zarr")
+    parser.add_argument("--no-figures", action="store_true", help="write no figures")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """``octoarm sweep``: every point of a sweep file on Dask (or serially), then DIR/sweep.nc."""
+    from octoarm.runtime import default_compile_cache
+    from octoarm.sweeps.engine import run_sweep
+    from octoarm.sweeps.spec import load_sweep
+
+    sweep = load_sweep(args.sweep)  # every point validated before anything starts
+    cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
+    cache = None if str(cache).lower() == "none" else str(cache)
+    clients = []
+
+    def executor():
+        if args.serial:
+            return None
+        from octoarm.sweeps.cluster import connect, local_client
+
+        client = (connect(args.scheduler, compile_cache=cache) if args.scheduler else
+                  local_client(args.workers, compile_cache=cache))
+        clients.append(client)
+        print(f"sweep: {len(client.scheduler_info(n_workers=-1)['workers'])} Dask workers at "
+              f"{client.scheduler.address}")
+        return client.get_executor()
+
+    try:
+        result = run_sweep(sweep, args.output, executor, recompute=args.recompute,
+                           retry_failed=args.retry_failed, progress=not args.no_progress,
+                           figures=not args.no_figures, zarr=args.zarr)
+    finally:
+        if clients:
+            from octoarm.sweeps.cluster import close
+
+            close(clients[0])
+    s = result.summary
+    print(f"sweep: {s['points']} points: {s['computed']} computed, {s['reused']} reused, "
+          f"{s['failed']} failed; wrote {result.dataset_path}")
+    for message, indices in s["failures"].items():
+        print(f"  {len(indices)} failed (points {', '.join(map(str, indices))}): {message}")
+    return EXIT_POINTS_FAILED if s["failed"] else EXIT_OK
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
@@ -270,6 +340,8 @@ COMMANDS: tuple[Command, ...] = (
             _add_simulate_arguments, run_simulate),
     Command("plot-arm", "draw a simulated run: PNG snapshots and a GIF coloured by activation",
             _add_plot_arm_arguments, run_plot_arm),
+    Command("sweep", "run a simulation or a study over a grid of configurations (Dask) into "
+            "one dataset", _add_sweep_arguments, run_sweep_command),
     *(Command(e.name.replace("_", "-"), e.title, _study_arguments(e), _study_runner(e))
       for e in ENTRIES),
 )
@@ -278,6 +350,7 @@ EPILOG = """examples:
   octoarm reproduce --quick -o out/quick        the paper's four studies, coarse, and report.html
   octoarm reaching -o out --set probe.interval_s=0.001
   octoarm simulate configs/reaching.toml -o out/reach.nc
+  octoarm sweep configs/sweep_travel_time.toml -o out/sweep   on a local Dask cluster
 """
 
 
