@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from octoarm.sweeps.spec import Point, Sweep
+from octoarm.sweeps.spec import FAILED, OUTCOME_FILE, Point, Sweep, point_folder
 
 POINT = "point"
 
@@ -53,7 +53,6 @@ def config_value(config: Mapping[str, Any], key: str) -> Any:
 def _point_dataset(sweep: Sweep, point: Point, out: Path) -> tuple[xr.Dataset | None, str]:
     """A point's kept variables (None if it failed) and its error message."""
     from octoarm.io.netcdf import read_dataset
-    from octoarm.sweeps.engine import FAILED, OUTCOME_FILE, point_folder
 
     folder = point_folder(out, point)
     try:

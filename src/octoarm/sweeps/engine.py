@@ -27,14 +27,19 @@ from pathlib import Path
 from typing import Any
 
 from octoarm.io.atomic import write_text_atomic
-from octoarm.sweeps.spec import SIMULATE, Point, Sweep
+from octoarm.sweeps.spec import (
+    COMPUTED,
+    FAILED,
+    OUTCOME_FILE,
+    REUSED,
+    SIMULATE,
+    Point,
+    Sweep,
+    point_folder,
+)
 
-#: A point's record of what it did, beside its result.
-OUTCOME_FILE = "outcome.json"
 #: The result file of a ``simulate`` point.
 SIMULATE_FILE = "simulate.nc"
-
-COMPUTED, REUSED, FAILED = "computed", "reused", "failed"
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -138,11 +143,6 @@ def run_point(task: PointTask) -> PointOutcome:
     record = {**outcome.to_dict(), "run": task.run, "config": task.config}
     write_text_atomic(folder / OUTCOME_FILE, json.dumps(record, indent=2))
     return outcome
-
-
-def point_folder(out: Path, point: Point) -> Path:
-    """``out/points/<key>``: where a point's result and outcome live."""
-    return Path(out) / "points" / point.key
 
 
 def read_outcome(out: Path, point: Point) -> dict[str, Any] | None:

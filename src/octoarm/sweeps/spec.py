@@ -61,6 +61,11 @@ REDUCTIONS = ("mean", "max", "min", "median")
 
 _TOP = ("base", "axes", "zip", "points", "summary")
 
+#: A point's record of what it did (``DIR/points/<key>/outcome.json``), beside its result.
+OUTCOME_FILE = "outcome.json"
+#: A point's outcome status.
+COMPUTED, REUSED, FAILED = "computed", "reused", "failed"
+
 
 @dataclasses.dataclass(frozen=True)
 class Dimension:
@@ -144,6 +149,11 @@ def point_key(run: str, config: Config) -> str:
     """The folder name of a point's result: a hash of what it runs and its resolved configuration."""
     text = json.dumps({"run": run, "config": config.to_dict()}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def point_folder(out: str | os.PathLike[str], point: Point) -> Path:
+    """``out/points/<key>``: where a point's result and outcome live."""
+    return Path(out) / "points" / point.key
 
 
 def _table(data: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
@@ -298,6 +308,6 @@ def load_sweep(path: str | os.PathLike[str]) -> Sweep:
     return parse_sweep(read_toml(path), folder=path.parent, where=f"{path}: ")
 
 
-__all__ = ["Dimension", "Point", "REDUCTIONS", "SIMULATE", "Sweep", "load_sweep", "parse_sweep",
-           "point_key"]
+__all__ = ["COMPUTED", "Dimension", "FAILED", "OUTCOME_FILE", "Point", "REDUCTIONS", "REUSED",
+           "SIMULATE", "Sweep", "load_sweep", "parse_sweep", "point_folder", "point_key"]
 
