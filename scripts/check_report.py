@@ -16,6 +16,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -29,9 +30,15 @@ def chromium() -> str | None:
 
 
 def _run(args: list[str], timeout: float = 120.0) -> str:
-    base = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-            "--virtual-time-budget=10000"]
-    proc = subprocess.run(base + args, check=False, capture_output=True, text=True, timeout=timeout)
+    # A closed network: without the background-networking flags Chromium keeps trying (and
+    # failing) to reach Google's hosts; a fresh profile each run.
+    with tempfile.TemporaryDirectory(prefix="octoarm-chromium-") as profile:
+        base = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                "--disable-quic", "--no-first-run", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
+                "--virtual-time-budget=10000"]
+        proc = subprocess.run(base + args, check=False, capture_output=True, text=True,
+                              timeout=timeout)
     if proc.returncode != 0:
         raise RuntimeError(f"chromium failed ({proc.returncode}): {proc.stderr[-2000:]}")
     return proc.stdout

@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 from PIL import Image
 
-from octoarm.cli import EXIT_ERROR, EXIT_OK, main
+from octoarm.cli import EXIT_ERROR, EXIT_OK, EXIT_UNSTABLE, main
 from octoarm.io.config import (
     ConfigError,
     build_params,
@@ -338,8 +338,9 @@ def test_plot_arm_writes_pngs_and_a_gif(tiny_run, tmp_path: Path):
         assert gif.format == "GIF" and gif.n_frames == 3
 
 
-def _assert_failed_cleanly(status, capsys, folder: Path, out: Path, *expected) -> None:
-    assert status == EXIT_ERROR
+def _assert_failed_cleanly(status, capsys, folder: Path, out: Path, *expected,
+                           code: int = EXIT_ERROR) -> None:
+    assert status == code
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     for text in expected:
@@ -356,7 +357,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path: Path, capsys):
     _assert_failed_cleanly(status, capsys, tmp_path, out, "arm.lenght_m")
 
 
-def test_unstable_run_exits_2_and_writes_nothing(tmp_path: Path, capsys):
+def test_unstable_run_exits_3_and_writes_nothing(tmp_path: Path, capsys):
     # Baumgarte gain 1e150 rad/s: omega^2 ~ 1e300 turns the area drift of the first
     # step into an overflowing pressure, so every step is rejected until the step
     # size underflows at t = 0 (a finite value that passes validation).
@@ -364,4 +365,4 @@ def test_unstable_run_exits_2_and_writes_nothing(tmp_path: Path, capsys):
     config.write_text(TINY_TOML.replace("[arm]", "[arm]\nbaumgarte_omega = 1e150"))
     out = tmp_path / "unstable.nc"
     status = main(["simulate", str(config), "-o", str(out), "--no-progress"])
-    _assert_failed_cleanly(status, capsys, tmp_path, out, "unstable", "segment")
+    _assert_failed_cleanly(status, capsys, tmp_path, out, "unstable", "segment", code=EXIT_UNSTABLE)

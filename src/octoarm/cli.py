@@ -23,16 +23,25 @@ them all and writes the report.
 This module imports no JAX until a command runs (``octoarm --help`` is
 fast); :func:`main` then sets what octoarm needs in JAX
 (:func:`octoarm.runtime.configure_process`: 64-bit floats, one CPU device per
-core, the compile cache). Expected failures (a bad configuration, an
-activation outside [0, 1], an unstable run, a missing or unreadable file)
-print one line to stderr and exit with status :data:`EXIT_ERROR`.
+core, the compile cache). Every expected failure prints one line to stderr,
+``octoarm COMMAND: error: ...``, naming the file, key or value and what to
+do, and exits with the status of its kind (:data:`EXIT_CODES`, docs/errors.md):
+a bad input (configuration, argument, an input file that is missing or not an
+octoarm result) :data:`EXIT_ERROR`, an unstable simulation
+:data:`EXIT_UNSTABLE`, an output that cannot be written :data:`EXIT_OUTPUT`,
+an interruption (SIGINT, SIGTERM) :data:`EXIT_INTERRUPTED`. Anything else is
+a bug and shows its traceback (status 1); ``--debug`` or ``OCTOARM_DEBUG=1``
+shows the traceback of expected failures too.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,9 +49,38 @@ from pathlib import Path
 from octoarm import __version__
 from octoarm.experiments.registry import ENTRIES, STUDY_NAMES, StudyEntry
 
+log = logging.getLogger("octoarm.cli")
+
 EXIT_OK = 0
-#: Exit status of an expected failure (bad input, unstable run); argparse uses it too.
+#: An internal error (a bug): Python's traceback, status 1.
+EXIT_INTERNAL = 1
+#: Bad input: configuration, argument (argparse uses it too), an input file missing or foreign.
 EXIT_ERROR = 2
+#: The simulation went unstable (the message names the time and segment).
+EXIT_UNSTABLE = 3
+#: An output cannot be written: a file where a folder is needed, permission, full disk.
+EXIT_OUTPUT = 4
+#: Interrupted by SIGINT (Ctrl-C) or SIGTERM; finished results are kept and reused on a rerun.
+EXIT_INTERRUPTED = 130
+
+#: Exit status -> what it means (docs/errors.md and the epilog list the same).
+EXIT_CODES = {
+    EXIT_OK: "success",
+    EXIT_INTERNAL: "internal error (a bug: please report it with the traceback)",
+    EXIT_ERROR: "bad input: configuration, argument, or an input file missing or not an octoarm "
+                "result",
+    EXIT_UNSTABLE: "the simulation went unstable",
+    EXIT_OUTPUT: "an output cannot be written (file where a folder is needed, permission, full "
+                 "disk)",
+    EXIT_INTERRUPTED: "interrupted (SIGINT or SIGTERM); rerun the same command to resume",
+}
+
+#: Environment variable that, set to 1, shows the traceback of expected failures (as --debug).
+DEBUG_ENV = "OCTOARM_DEBUG"
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM, turned into the same clean stop as Ctrl-C."""
 
 
 def _expected_errors() -> tuple[type[BaseException], ...]:
@@ -53,6 +91,23 @@ def _expected_errors() -> tuple[type[BaseException], ...]:
     from octoarm.sim.simulate import SimulationUnstable
 
     return (ConfigError, ActivationError, SimulationUnstable, Float64Required, OSError, ValueError)
+
+
+def exit_code(error: BaseException) -> int:
+    """The documented exit status of a failure (:data:`EXIT_CODES`); 1 for a bug."""
+    from octoarm.io.errors import OutputError, describe_os_error
+    from octoarm.sim.simulate import SimulationUnstable
+
+    if isinstance(error, KeyboardInterrupt):
+        return EXIT_INTERRUPTED
+    if isinstance(error, SimulationUnstable):
+        return EXIT_UNSTABLE
+    if isinstance(error, OutputError) or (
+            isinstance(error, OSError) and describe_os_error(error).startswith("the disk is full")):
+        return EXIT_OUTPUT
+    if isinstance(error, _expected_errors()):
+        return EXIT_ERROR
+    return EXIT_INTERNAL
 
 
 @dataclass(frozen=True)
@@ -103,20 +158,29 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """``octoarm simulate``: configuration -> simulation -> netCDF file."""
-    from octoarm.experiments.common import holds_config
+    from octoarm.experiments.common import reusable
     from octoarm.io.config import build_control, build_run, load_config, nest
     from octoarm.io.netcdf import write_dataset
+    from octoarm.io.results import check_output_file
     from octoarm.io.trajectory import activation_front, trajectory_to_dataset
     from octoarm.sim.simulate import simulate
 
+    from octoarm.io.config import ConfigError, read_toml
+
+    if not read_toml(args.config):
+        raise ConfigError(f"{args.config}: holds no configuration (the file is empty); give at "
+                          "least an [arm] or [simulation] table, e.g. a copy of configs/reaching.toml")
     cfg = load_config(args.config, profile=args.profile)
     if args.settings:
         cfg = cfg.replace(nest(dict(args.settings)))
     config = cfg.to_dict()
-    if not args.recompute and holds_config(args.output, config):
+    check_output_file(args.output)  # before a minute is computed
+    if not args.recompute and reusable(args.output, config) is not None:
         print(f"{args.output} already holds this configuration; --recompute recomputes it")
         return EXIT_OK
     params, state0, schedule, times = build_run(cfg)
+    log.info("simulating %.4g s of a %d-segment arm (%d output times) into %s; Ctrl-C stops "
+             "without writing", float(times[-1]), params.n_segments, times.size, args.output)
     traj = simulate(params, state0, schedule, times, control=build_control(cfg, params),
                     progress=not args.no_progress)
     ds = trajectory_to_dataset(traj, params, config,
@@ -145,11 +209,13 @@ def _add_plot_arm_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_plot_arm(args: argparse.Namespace) -> int:
     """``octoarm plot-arm``: PNG snapshots and a GIF of a simulated run."""
-    from octoarm.io.netcdf import read_dataset
+    from octoarm.io.results import check_output_folder, read_result
     from octoarm.io.trajectory import dataset_segment_activation, dataset_to_positions
     from octoarm.plot.arm import animate_arm, plot_snapshots
 
-    ds = read_dataset(args.result)
+    ds = read_result(args.result, variables=("time", "positions", "activations"),
+                     needed_by="plot-arm", hint="give a file written by 'octoarm simulate'")
+    check_output_folder(args.output)
     times = ds["time"].values
     positions = dataset_to_positions(ds)
     activation = dataset_segment_activation(ds)
@@ -278,6 +344,10 @@ EPILOG = """examples:
   octoarm reproduce --quick -o out/quick        the paper's four studies, coarse, and report.html
   octoarm reaching -o out --set probe.interval_s=0.001
   octoarm simulate configs/reaching.toml -o out/reach.nc
+
+exit status (docs/errors.md):
+""" + "".join(f"  {code:<4} {text}\n" for code, text in EXIT_CODES.items()) + f"""
+an error prints one line; --debug (or {DEBUG_ENV}=1) shows its traceback too.
 """
 
 
@@ -291,12 +361,16 @@ def build_parser() -> argparse.ArgumentParser:
                   "disables; default: the user cache folder's octoarm/jax)")
     parser.add_argument("--compile-cache", default=None, metavar="DIR", help=cache_help)
     parser.add_argument("-v", "--verbose", action="store_true", help="log more (debug level)")
+    debug_help = f"show the traceback of an error (as {DEBUG_ENV}=1)"
+    parser.add_argument("--debug", action="store_true", help=debug_help)
     subparsers = parser.add_subparsers(dest="command_name", required=True, metavar="COMMAND")
     for command in COMMANDS:
         sub = subparsers.add_parser(command.name, help=command.help, description=command.help)
         command.add_arguments(sub)
         sub.add_argument("--compile-cache", default=argparse.SUPPRESS, metavar="DIR",
                          help=cache_help)
+        sub.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help=debug_help)
         sub.set_defaults(command=command)
     return parser
 
@@ -328,24 +402,54 @@ def _configure_logging(verbose: bool) -> None:
 
 
 def _one_line(error: BaseException) -> str:
+    """The failure as one line: an OSError as 'FILE: what it means', others their message."""
+    if isinstance(error, KeyboardInterrupt):
+        return ("interrupted; finished results are kept: rerun the same command to resume "
+                "(they are reused)")
+    if isinstance(error, OSError) and error.filename and error.strerror:
+        from octoarm.io.errors import describe_os_error
+
+        return f"{error.filename}: {describe_os_error(error)}"
     return " ".join(str(error).split()) or type(error).__name__
 
 
+def _raise_interrupted(signum, frame):
+    raise Interrupted()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status.
+
+    Every expected failure is one line on stderr and its status of
+    :data:`EXIT_CODES`; a bug raises (its traceback, status 1).
+    """
     args = build_parser().parse_args(argv)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
     _configure_logging(args.verbose)
+    previous = None
+    if sys.platform != "win32":
+        try:  # SIGTERM stops as cleanly as Ctrl-C (only the main thread may set handlers)
+            previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+        except ValueError:
+            previous = None
     try:
         from octoarm.runtime import configure_process, default_compile_cache
 
         cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
         configure_process(cache)
         return args.command.run(args)
-    except Exception as error:
-        if isinstance(error, _expected_errors()):
-            print(f"octoarm {args.command_name}: error: {_one_line(error)}", file=sys.stderr)
-            return EXIT_ERROR
-        raise
+    except (Exception, KeyboardInterrupt) as error:
+        code = exit_code(error)
+        if code == EXIT_INTERNAL:
+            raise
+        if debug:
+            traceback.print_exception(error, file=sys.stderr)
+        print(f"octoarm {args.command_name}: error: {_one_line(error)}", file=sys.stderr,
+              flush=True)
+        return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

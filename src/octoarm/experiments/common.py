@@ -24,6 +24,7 @@ import abc
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -45,7 +46,11 @@ from octoarm.io.config import (
     read_toml,
 )
 from octoarm.experiments.registry import StudyEntry
-from octoarm.io.netcdf import read_config, read_dataset, write_dataset
+from octoarm.io.errors import ResultError
+from octoarm.io.netcdf import read_config, write_dataset
+from octoarm.io.results import check_output_folder, read_result
+
+log = logging.getLogger(__name__)
 
 #: The name of the profile ``quick`` selects in a configuration (``[profile.quick]``).
 QUICK_PROFILE = "quick"
@@ -249,6 +254,26 @@ def code_version(root: Path | None = None) -> str:
     return f"{octoarm.__version__}+{digest.hexdigest()[:12]}"
 
 
+def reusable(path: Path, config: Mapping[str, Any]) -> xr.Dataset | None:
+    """The result at ``path`` read into memory if it was written from exactly ``config``, else None.
+
+    A file that cannot be read back whole, lacks octoarm's provenance or whose
+    data do not match their checksum is reported (a logged warning) and
+    treated as absent: it is recomputed, never a crash.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        ds = read_result(path)
+        if read_config(ds) == json.loads(json.dumps(dict(config))):
+            return ds
+    except (ResultError, OSError, ValueError) as error:
+        log.warning("warning: %s cannot be reused (%s); recomputing it",
+                    path, " ".join(str(error).split()))
+    return None
+
+
 def holds_config(path: Path, config: Mapping[str, Any]) -> bool:
     """Whether ``path`` is a readable result written from exactly ``config``."""
     path = Path(path)
@@ -257,7 +282,7 @@ def holds_config(path: Path, config: Mapping[str, Any]) -> bool:
     try:
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             return read_config(ds) == json.loads(json.dumps(dict(config)))
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, RuntimeError):  # h5py's errors on damaged files
         return False
 
 
@@ -277,13 +302,15 @@ def reuse_or_compute(path: Path, config: Mapping[str, Any], compute, *, recomput
     atomic, so an interrupted run leaves either the old file or none.
     """
     path = Path(path)
-    if not recompute and is_current(path, config):
-        return read_dataset(path), True
+    keyed = {**dict(config), "code_version": code_version()}
+    if not recompute:
+        ds = reusable(path, keyed)
+        if ds is not None:
+            return ds, True
     ds = compute()
     allowed = allow_nonfinite(ds) if allow_nonfinite is not None else ()
-    write_dataset(ds, path, {**dict(config), "code_version": code_version()},
-                  allow_nonfinite=allowed)
-    return read_dataset(path), False
+    write_dataset(ds, path, keyed, allow_nonfinite=allowed)
+    return read_result(path), False
 
 
 def write_summary(out_dir: Path, name: str, summary: Mapping[str, Any],
@@ -312,10 +339,9 @@ def load_reaching_dataset(source: xr.Dataset | str | os.PathLike[str]) -> xr.Dat
     if isinstance(source, xr.Dataset):
         return source
     if isinstance(source, (str, os.PathLike)):
-        path = Path(source)
-        if not path.is_file():
-            raise FileNotFoundError(f"reaching dataset {path} does not exist")
-        return read_dataset(path)
+        return read_result(source, variables=("positions", "velocities", "activations"),
+                           needed_by="a study reading the reach",
+                           hint="give the reaching.nc written by 'octoarm reaching'")
     raise ValueError(f"reaching_dataset must be an xarray Dataset, a path or None, got "
                      f"{type(source).__name__}")
 
@@ -368,8 +394,7 @@ def run_study(
     ``recompute``: recompute even if the file is current (the reaching study
     this call runs is reused as usual). ``figures=False`` skips the figures.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(out_dir)  # before a minute is computed
     cfg = study_config(study, config, quick=quick, overrides=overrides)
     inputs = StudyInputs()
     if study.needs_reaching:
@@ -382,15 +407,72 @@ def run_study(
         inputs = StudyInputs(reaching=load_reaching_dataset(reaching_dataset))
     identity = study.identity(cfg, inputs)
     path = out / study.file_name
-    ds, reused = reuse_or_compute(path, identity,
-                                  lambda: study.compute(cfg, inputs, progress=progress),
+
+    def compute():
+        log.info("%s: computing %s", study.name, path)  # a sign of life, also without progress
+        return study.compute(cfg, inputs, progress=progress)
+
+    ds, reused = reuse_or_compute(path, identity, compute,
                                   recompute=recompute, allow_nonfinite=study.nonfinite_variables)
     extra = study.supplement(cfg, inputs, out, recompute=recompute, progress=progress)
     summary = study.summarise(ds, extra)
     comparisons = study.comparisons(summary)
     write_summary(out, study.name, summary, comparisons)
-    figs = study.figures(ds, out) if figures else {}
+    figs = {}
+    if figures:
+        figs = (_drawn_figures(out, study.name, ds, path) if reused and not recompute
+                else None) or study.figures(ds, out)
+        _record_figures(out, study.name, ds, figs)
     return StudyOutput(study.name, path, figs, summary, comparisons, reused, cfg)
+
+
+# --------------------------------------------------------------------------- figures reused
+
+
+def _figures_record(out: Path, name: str) -> Path:
+    return out / f".{name}_figures.json"
+
+
+def _plot_code_version() -> str:
+    """A hash of the figure code (``octoarm/plot``): a change redraws the figures."""
+    import octoarm
+
+    digest = hashlib.sha256()
+    for file in sorted((Path(octoarm.__file__).resolve().parent / "plot").rglob("*.py")):
+        digest.update(file.name.encode())
+        digest.update(file.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+def _drawn_figures(out: Path, name: str, ds: xr.Dataset, dataset: Path) -> dict[str, Path] | None:
+    """The figures already drawn from exactly ``ds`` by this figure code, if every one is there.
+
+    A figure counts when the record written with it names the dataset's data
+    checksum and the figure code, and its file is newer than the dataset.
+    """
+    from octoarm.io.netcdf import CHECKSUM_ATTR
+
+    try:
+        record = json.loads(_figures_record(out, name).read_text(encoding="utf-8"))
+        if (record.get("dataset_sha256") != ds.attrs.get(CHECKSUM_ATTR)
+                or record.get("plot_code") != _plot_code_version()):
+            return None
+        figs = {key: out / file for key, file in record["figures"].items()}
+        since = dataset.stat().st_mtime
+        if figs and all(p.is_file() and p.stat().st_mtime >= since for p in figs.values()):
+            log.info("%s: figures already drawn from %s, kept", name, dataset.name)
+            return figs
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    return None
+
+
+def _record_figures(out: Path, name: str, ds: xr.Dataset, figs: Mapping[str, Path]) -> None:
+    from octoarm.io.netcdf import CHECKSUM_ATTR
+
+    record = {"dataset_sha256": ds.attrs.get(CHECKSUM_ATTR), "plot_code": _plot_code_version(),
+              "figures": {key: Path(p).name for key, p in figs.items()}}
+    write_text_atomic(_figures_record(out, name), json.dumps(record, indent=2))
 
 
 # --------------------------------------------------------------------------- text helpers

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import threading
 import time
 from pathlib import Path
 
@@ -39,12 +41,35 @@ from octoarm.experiments.common import (
 )
 from octoarm.experiments.registry import STUDIES, get_study
 from octoarm.io.atomic import write_text_atomic
+from octoarm.io.results import check_output_folder, remove_stale_temporaries
 
 log = logging.getLogger(__name__)
 
 
-def _worker_setup(cache_dir: str | None) -> None:
-    """The second process: the first's JAX settings (float64, CPU devices, compile cache)."""
+#: Seconds between the second process's checks that the first is still alive.
+PARENT_POLL_S = 0.5
+
+
+def _exit_when_orphaned(parent_pid: int) -> None:
+    """Exit this process at once when ``parent_pid`` is gone (killed, e.g. by SIGKILL)."""
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent_pid:
+            os._exit(1)  # its temporary files are removed by the next run
+
+
+def _worker_setup(cache_dir: str | None, parent_pid: int | None = None) -> None:
+    """The second process: the first's JAX settings (float64, CPU devices, compile cache).
+
+    A daemon thread watches the first process, so the second never outlives it. Ctrl-C
+    (SIGINT, sent to the whole process group) is left to the first, which stops this one.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True,
+                         name="octoarm-parent-watch").start()
     from octoarm.runtime import configure_process
 
     configure_process(cache_dir)
@@ -62,7 +87,20 @@ def second_process_pool():
 
     return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_worker_setup,
-                               initargs=(jax.config.jax_compilation_cache_dir,))
+                               initargs=(jax.config.jax_compilation_cache_dir, os.getpid()))
+
+
+def stop_pool(pool) -> None:
+    """Stop a pool at once: its processes terminated (SIGTERM), pending work cancelled."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.join(timeout=5.0)
+        if process.is_alive():
+            process.kill()
 
 
 def _run_timed(name: str, out: Path, config, quick: bool, recompute: bool, progress: bool,
@@ -101,8 +139,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     studies = tuple(sorted({get_study(n).name for n in studies}, key=order.index))
     if workers not in (1, 2):
         raise ValueError(f"workers must be 1 or 2, got {workers!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(out_dir)  # before a minute is computed
     outputs: dict[str, StudyOutput] = {}
     wall: dict[str, float] = {}
     number = {name: i for i, name in enumerate(studies, 1)}
@@ -150,6 +187,14 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
             done(name, res, seconds, " (second process)")
         if warm_up is not None:
             warm_up.result()  # its errors too
+    except BaseException:
+        if pool is not None:  # interrupted or failed: the second process stops now too
+            stop_pool(pool)
+            pool = None
+            remove_stale_temporaries(out)  # the second process's unfinished writes
+        finished = ", ".join(outputs) or "none"
+        log.info("stopped; finished studies (kept in %s, reused by a rerun): %s", out, finished)
+        raise
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)

@@ -337,7 +337,9 @@ class SimulationSettings(_Table):
 
     duration_s: Positive = 1.0
     output_dt_s: Positive = 0.001
-    rtol: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, lt=1)] = float(
+    # Below ~1e-12 float64 rounding (2.2e-16 per operation) swamps the error estimate and
+    # the step size collapses: a tolerance problem, refused here rather than "unstable".
+    rtol: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1e-12, lt=1)] = float(
         _STEP["rtol"])
     atol_position_m: Positive = POSITION_ATOL_M
     atol_velocity_m_s: Positive = VELOCITY_ATOL_M_S

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import hashlib
 import importlib.metadata
 import json
 import os
@@ -44,6 +45,7 @@ import tomli_w
 import xarray as xr
 
 import octoarm
+from octoarm.io.errors import OutputError, output_error
 
 #: Seconds to wait for ``git rev-parse HEAD`` before giving up on the revision.
 GIT_TIMEOUT_S = 5.0
@@ -57,6 +59,13 @@ NONE_TEXT = "none"
 
 #: Value of a provenance entry that could not be determined.
 UNKNOWN = "unknown"
+
+#: Marks the temporary files of :func:`atomic_path` (``.NAME.PID.XXXX.tmp.SUFFIX``).
+TMP_MARK = ".tmp"
+
+#: Global attribute holding :func:`data_checksum` of the data variables, written by
+#: :func:`prepare_dataset` and checked when a result is read back.
+CHECKSUM_ATTR = "octoarm_data_sha256"
 
 _GIT_SHA = re.compile(r"^[0-9a-f]{40}([0-9a-f]{24})?$")
 
@@ -155,10 +164,14 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         The temporary :class:`~pathlib.Path` to write to.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
-    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # The writer's process id in the name tells a later run which ones are stale.
+        fd, tmp_name = tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=f"{TMP_MARK}{path.suffix}"
+        )
+    except OSError as error:
+        raise output_error(path, error) from error
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -166,9 +179,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         _fsync_path(tmp)
         os.chmod(tmp, RESULT_FILE_MODE)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(error, OSError) and not isinstance(error, OutputError):
+            raise output_error(path, error) from error  # names path, not the temporary file
         raise
     # Persist the rename itself; directories cannot be opened on every platform.
     with contextlib.suppress(OSError):
@@ -302,6 +317,25 @@ def check_finite(ds: xr.Dataset, allow_nonfinite: Iterable[str] = ()) -> None:
             )
 
 
+def data_checksum(ds: xr.Dataset) -> str:
+    """SHA-256 (hex) of every data variable's name, dimensions and values, in name order.
+
+    Written as the attribute :data:`CHECKSUM_ATTR` and compared when a result
+    is reused, so a damaged data chunk is found even where HDF5 reads it.
+    """
+    digest = hashlib.sha256()
+    for name in sorted(str(n) for n in ds.data_vars):
+        variable = ds[name].variable
+        values = np.asarray(variable.values)
+        digest.update(f"{name}|{','.join(map(str, variable.dims))}|{values.shape}|".encode())
+        if values.dtype.kind in "biufc":
+            digest.update(np.ascontiguousarray(values, dtype=values.dtype.newbyteorder("<")
+                                               if values.dtype.kind != "b" else np.uint8))
+        else:
+            digest.update(repr(values.tolist()).encode())
+    return digest.hexdigest()
+
+
 # --------------------------------------------------------------------------- write / read
 
 
@@ -331,6 +365,7 @@ def prepare_dataset(ds: xr.Dataset, config: Mapping[str, Any] | None = None) -> 
         attrs.setdefault("config_toml", "")
         attrs.setdefault("config_json", "{}")
     attrs.update(provenance())
+    attrs[CHECKSUM_ATTR] = data_checksum(out)
     out.attrs = attrs
     return out
 
@@ -371,8 +406,11 @@ def write_dataset(
     path = Path(path)
     check_finite(ds, allow_nonfinite)
     prepared = prepare_dataset(ds, config)
+    # Encoded in memory, then written with plain file I/O: a full disk is then a clean OSError,
+    # not an HDF5 file left half-open (whose later garbage collection can crash the interpreter).
+    encoded = prepared.to_netcdf(engine="h5netcdf")
     with atomic_path(path) as tmp:
-        prepared.to_netcdf(tmp, engine="h5netcdf")
+        tmp.write_bytes(encoded)
     return path
 
 
@@ -414,6 +452,9 @@ def read_config(ds: xr.Dataset) -> dict[str, Any]:
 
 
 __all__ = [
+    "CHECKSUM_ATTR",
+    "TMP_MARK",
+    "data_checksum",
     "GIT_TIMEOUT_S",
     "NONE_TEXT",
     "RESULT_FILE_MODE",

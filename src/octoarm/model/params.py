@@ -275,7 +275,8 @@ def tapered_arm(
     V_k = (l/3)(w_k^2 + w_k w_(k+1) + w_(k+1)^2). Keyword arguments go to
     :func:`build_arm`.
     """
-    if not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+    if isinstance(n_segments, (bool, np.bool_)) or not isinstance(n_segments, (int, np.integer)) \
+            or n_segments < 1:
         raise ValueError(f"n_segments must be an integer >= 1, got {n_segments!r}")
     length_m = _check_positive("length_m", length_m)
     width_base_m = _check_positive("width_base_m", width_base_m)
@@ -290,7 +291,8 @@ def tapered_arm(
 
 def square_arm(n_segments: int = 20, length_m: float = 0.24, **kwargs) -> ArmParams:
     """The straight square-segment bending arm of MODEL.md 9.2 (w = l = L/N, V = w^2 l)."""
-    if not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+    if isinstance(n_segments, (bool, np.bool_)) or not isinstance(n_segments, (int, np.integer)) \
+            or n_segments < 1:
         raise ValueError(f"n_segments must be an integer >= 1, got {n_segments!r}")
     length_m = _check_positive("length_m", length_m)
     n = int(n_segments)

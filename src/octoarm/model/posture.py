@@ -103,12 +103,19 @@ def bent_state(params: ArmParams, posture: BentPosture = BentPosture()) -> ArmSt
     if not (math.isfinite(theta_b) and 0 <= theta_b < 2 * math.pi):
         raise ValueError(f"BentPosture.bend_angle_deg must be in [0, 360), got {posture.bend_angle_deg!r}")
     s_e = s_b + r * theta_b
-    in_arc = (x >= s_b) & (x <= s_e)
-    if theta_b > 0 and np.any(w[in_arc] / 2 >= r):
-        i = int(np.flatnonzero(in_arc & (w / 2 >= r))[0])
-        raise ValueError(
-            f"BentPosture.radius_m = {r} must exceed half the local width ({w[i] / 2:.4g} m at boundary {i})"
-        )
+    # The width is linear between boundaries, so its largest value on the arc [s_b, s_e] (within
+    # the arm) is at an end of the arc or at a boundary inside it, not only at the boundaries.
+    if theta_b > 0 and s_b <= x[-1]:
+        ends = np.array([s_b, min(s_e, x[-1])])
+        inside = x[(x >= s_b) & (x <= s_e)]
+        where = np.concatenate([ends, inside])
+        half = np.interp(where, x, w) / 2
+        if np.any(half >= r):
+            k = int(np.argmax(half))
+            raise ValueError(
+                f"BentPosture.radius_m = {r} must exceed half the local width ({half[k]:.4g} m at "
+                f"arc position {where[k]:.4g} m along the arm); give a larger radius_m"
+            )
     centre = np.zeros((x.size, 2))
     normal = np.zeros((x.size, 2))
     for i, s in enumerate(x):

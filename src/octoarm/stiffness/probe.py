@@ -151,6 +151,36 @@ def check_sites(model: ProbeableModel, sites) -> np.ndarray:
     return sites_np.astype(np.int64)
 
 
+def check_probe_inputs(states, activations) -> int:
+    """Validate a batch of states and activations; return its length T.
+
+    Every leaf of ``states`` and ``activations`` must have the same leading
+    (time) length T >= 1, and every activation must be finite and in [0, 1]
+    (the muscle activations of MODEL.md 4, the spring gain of the examples).
+    Raises ``ValueError`` naming the mismatch or the first bad activation.
+    """
+    state_leaves = jax.tree_util.tree_leaves(states)
+    act_leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(activations)]
+    if not state_leaves or not act_leaves:
+        raise ValueError("states and activations must be non-empty batches (leading dim T)")
+    lengths = {np.shape(leaf)[0] if np.ndim(leaf) else None for leaf in state_leaves}
+    if len(lengths) != 1 or None in lengths or 0 in lengths:
+        raise ValueError(f"every state array must have the same leading (time) length T >= 1, "
+                         f"got leading lengths {sorted(map(str, lengths))}")
+    (n_t,) = lengths
+    for act in act_leaves:
+        if act.ndim == 0 or act.shape[0] != n_t:
+            raise ValueError(
+                f"activations have leading length {act.shape[0] if act.ndim else 'none (scalar)'} "
+                f"but states have {n_t}: give one activation row per state (no broadcasting)")
+        bad = ~np.isfinite(act) | (act < 0) | (act > 1)
+        if bad.any():
+            i = tuple(int(j) for j in np.argwhere(bad)[0])
+            raise ValueError(f"activation {float(act[i])!r} at index {i} is outside [0, 1]; "
+                             "activations are fractions of full muscle activation")
+    return int(n_t)
+
+
 def probe_runs(
     model: ProbeableModel,
     states,
@@ -168,7 +198,7 @@ def probe_runs(
     """
     require_x64("probe")
     sites_np = check_sites(model, sites)
-    n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
+    n_t = check_probe_inputs(states, activations)
     sites_j = jnp.asarray(sites_np)
     forces = settings.force_n * probe_directions(settings.n_directions)
     dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
