@@ -410,7 +410,7 @@ def test_interrupted_simulate_stops_cleanly(good, tmp_path, signum):
         _wait_for_line(process, "simulating")
         time.sleep(1.0)
         process.send_signal(signum)
-        _, err = process.communicate(timeout=60)  # promptly: not the 30 s simulated run
+        _, err = process.communicate(timeout=30)  # promptly: not the 30 s simulated run
     finally:
         process.kill()
     assert process.returncode == EXIT_INTERRUPTED, err

@@ -7,6 +7,7 @@ round-trips).
 
 from __future__ import annotations
 
+import errno
 import json
 from pathlib import Path
 
@@ -182,14 +183,17 @@ def test_failure_mid_write_leaves_no_partial_file(
         before = path.read_bytes()
     written_to: list[Path] = []
 
-    def write_part_then_fail(self: xr.Dataset, target: object, *args: object, **kw: object):
-        Path(target).write_bytes(b"\x89HDF\r\n\x1a\n partial")
-        written_to.append(Path(target))
-        raise OSError("disk full (simulated)")
+    def write_part_then_fail(self: Path, data: bytes) -> int:
+        with open(self, "wb") as handle:
+            handle.write(b"\x89HDF\r\n\x1a\n partial")
+        written_to.append(Path(self))
+        raise OSError(errno.ENOSPC, "No space left on device (simulated)")
 
-    monkeypatch.setattr(xr.Dataset, "to_netcdf", write_part_then_fail)
-    with pytest.raises(OSError, match="simulated"):
+    monkeypatch.setattr(Path, "write_bytes", write_part_then_fail)
+    with pytest.raises(OSError, match="run.nc: the disk is full") as info:
         netcdf.write_dataset(_dataset(), path, CONFIG)
+    monkeypatch.undo()
+    assert ".tmp" not in str(info.value)  # names the file, not the hidden temporary one
 
     assert written_to and written_to[0] != path and written_to[0].parent == tmp_path
     assert not written_to[0].exists()

@@ -84,7 +84,7 @@ def test_reuse_or_compute_reuses_only_the_same_config(tmp_path):
     assert reused and len(calls) == 1
     _, reused = reuse_or_compute(path, {"k": 2}, compute)
     assert not reused and len(calls) == 2
-    _, reused = reuse_or_compute(path, {"k": 2}, compute, force=True)
+    _, reused = reuse_or_compute(path, {"k": 2}, compute, recompute=True)
     assert not reused and len(calls) == 3
 
 

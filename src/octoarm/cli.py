@@ -37,10 +37,12 @@ shows the traceback of expected failures too.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -417,6 +419,61 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
+#: Seconds an interrupted command has to stop by itself before the watchdog ends it.
+INTERRUPT_GRACE_S = 3.0
+
+
+class _InterruptWatchdog:
+    """Ends the process promptly after SIGINT/SIGTERM even while Python cannot run the handler.
+
+    Python runs signal handlers only between bytecodes of the main thread, so
+    an interruption during a long compiled call (an XLA compilation, one
+    integration chunk) would wait for it. ``signal.set_wakeup_fd`` makes the
+    C-level handler write the signal number to a pipe at once; this thread
+    reads it and, if the command has not stopped within
+    :data:`INTERRUPT_GRACE_S`, removes this process's unfinished temporary
+    files, prints the one-line message and exits with :data:`EXIT_INTERRUPTED`.
+    """
+
+    def __init__(self, command_name: str):
+        self.command_name = command_name
+        self.done = threading.Event()
+        self.read_fd, self.write_fd = os.pipe()
+        os.set_blocking(self.write_fd, False)
+        self.previous_fd = signal.set_wakeup_fd(self.write_fd, warn_on_full_buffer=False)
+        self.thread = threading.Thread(target=self._watch, daemon=True,
+                                       name="octoarm-interrupt-watchdog")
+        self.thread.start()
+
+    def _watch(self) -> None:
+        while True:
+            data = os.read(self.read_fd, 64)
+            if not data or self.done.is_set():
+                return
+            if {signal.SIGINT, signal.SIGTERM} & set(data):
+                break
+        if self.done.wait(INTERRUPT_GRACE_S):
+            return
+        from octoarm.io.netcdf import LIVE_TEMPORARIES
+
+        for tmp in list(LIVE_TEMPORARIES):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        print(f"octoarm {self.command_name}: error: {_one_line(KeyboardInterrupt())}",
+              file=sys.stderr, flush=True)
+        os._exit(EXIT_INTERRUPTED)
+
+    def close(self) -> None:
+        self.done.set()
+        signal.set_wakeup_fd(self.previous_fd)
+        with contextlib.suppress(OSError):
+            os.write(self.write_fd, b"\0")
+        self.thread.join(timeout=1.0)
+        for fd in (self.read_fd, self.write_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
@@ -426,12 +483,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
     _configure_logging(args.verbose)
-    previous = None
-    if sys.platform != "win32":
-        try:  # SIGTERM stops as cleanly as Ctrl-C (only the main thread may set handlers)
-            previous = signal.signal(signal.SIGTERM, _raise_interrupted)
-        except ValueError:
-            previous = None
+    previous = watchdog = None
+    if sys.platform != "win32" and threading.current_thread() is threading.main_thread():
+        # SIGTERM stops as cleanly as Ctrl-C (only the main thread may set handlers)
+        previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+        watchdog = _InterruptWatchdog(args.command_name)
     try:
         from octoarm.runtime import configure_process, default_compile_cache
 
@@ -440,6 +496,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.command.run(args)
     except (Exception, KeyboardInterrupt) as error:
         code = exit_code(error)
+        if watchdog is not None:
+            watchdog.done.set()  # this message, not the watchdog's
         if code == EXIT_INTERNAL:
             raise
         if debug:
@@ -448,6 +506,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               flush=True)
         return code
     finally:
+        if watchdog is not None:
+            watchdog.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 

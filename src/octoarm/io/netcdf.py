@@ -67,6 +67,10 @@ TMP_MARK = ".tmp"
 #: :func:`prepare_dataset` and checked when a result is read back.
 CHECKSUM_ATTR = "octoarm_data_sha256"
 
+#: The temporary files of :func:`atomic_path` being written now in this process (removed by the
+#: command line's interruption watchdog when it has to end the process at once).
+LIVE_TEMPORARIES: set[Path] = set()
+
 _GIT_SHA = re.compile(r"^[0-9a-f]{40}([0-9a-f]{24})?$")
 
 
@@ -174,12 +178,15 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise output_error(path, error) from error
     os.close(fd)
     tmp = Path(tmp_name)
+    LIVE_TEMPORARIES.add(tmp)
     try:
         yield tmp
         _fsync_path(tmp)
         os.chmod(tmp, RESULT_FILE_MODE)
         os.replace(tmp, path)
+        LIVE_TEMPORARIES.discard(tmp)
     except BaseException as error:
+        LIVE_TEMPORARIES.discard(tmp)
         with contextlib.suppress(OSError):
             tmp.unlink()
         if isinstance(error, OSError) and not isinstance(error, OutputError):
