@@ -243,7 +243,7 @@ def test_bad_probe_settings_raise(small_arm):
         ProbeSettings(force_n=-0.01)
     with pytest.raises(ValueError, match="force_n.*0"):
         ProbeSettings(force_n=0.0)
-    with pytest.raises(ValueError, match="duration_s.*0"):
+    with pytest.raises(ValueError, match="interval_s.*0"):
         ProbeSettings(interval_s=0.0)
     model = OctopusArmModel(params)
     states = ArmState(state.positions[None], state.velocities[None])
