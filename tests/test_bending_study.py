@@ -155,7 +155,7 @@ def test_bending_study_end_to_end_and_reuse(tmp_path):
         assert (out / name).stat().st_size > 0, name
     ds = xr.open_dataset(out / "bending.nc", engine="h5netcdf")
     assert ds.sizes["bend_angle"] == 3 and ds.sizes["site"] == 4
-    assert ds["bend_angle"].attrs["units"] == "deg"
+    assert ds["bend_angle"].attrs["units"] == "degree"
     for var in ("K", "size", "shape", "delta_orientation", "tangential_stiffness", "size_alt",
                 "approach_bend_angle", "verify_max_speed"):
         assert np.all(np.isfinite(ds[var].values)), var

@@ -20,6 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 from PIL import Image
 
+import octoarm
 from octoarm.io import netcdf
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.plot import arm as arm_plot
@@ -103,7 +104,7 @@ def test_round_trip_keeps_data_coords_attrs_config_and_provenance(tmp_path: Path
         assert isinstance(back.attrs[key], str)
         if key != "octoarm_created_utc":
             assert back.attrs[key] == value
-    assert back.attrs["octoarm_version"] == "0.1.0"
+    assert back.attrs["octoarm_version"] == octoarm.__version__
 
     # Loaded into memory and closed: the file can go while the data stays.
     path.unlink()
@@ -170,6 +171,42 @@ def test_allow_nonfinite_lets_a_named_variable_through(tmp_path: Path) -> None:
     assert np.isnan(netcdf.read_dataset(path)["bend_point"].values).sum() == 2
     with pytest.raises(ValueError, match="no_such_variable"):
         netcdf.write_dataset(ds, tmp_path / "other.nc", allow_nonfinite=["no_such_variable"])
+
+
+def test_declared_missing_values_pass_the_check_but_inf_does_not(tmp_path: Path) -> None:
+    """A NaN ``_FillValue`` declares NaN as missing (CF); inf stays an error; an integer keeps -1."""
+    arc = np.array([np.nan, 0.01, 0.02, np.nan])
+    ds = _dataset().assign(
+        bend_arc_position=("time", arc, {"units": "m", "_FillValue": np.nan}),
+        bend_site=("time", np.array([-1, 0, 1, -1]), {"units": "1", "_FillValue": -1}),
+    )
+    path = netcdf.write_dataset(ds, tmp_path / "run.nc")
+    back = netcdf.read_dataset(path)
+    np.testing.assert_array_equal(np.isnan(back["bend_arc_position"].values), np.isnan(arc))
+    np.testing.assert_array_equal(np.isnan(back["bend_site"].values), [True, False, False, True])
+    raw = xr.load_dataset(path, engine="h5netcdf", mask_and_scale=False)
+    assert raw["bend_site"].dtype.kind == "i" and raw["bend_site"].attrs["_FillValue"] == -1
+    with pytest.raises(ValueError, match="bend_arc_position"):
+        netcdf.write_dataset(ds.assign(bend_arc_position=ds["bend_arc_position"].fillna(np.inf)),
+                             tmp_path / "inf.nc")
+    with pytest.raises(ValueError, match="undeclared"):  # NaN without a declared fill value
+        netcdf.write_dataset(ds.assign(undeclared=("time", arc)), tmp_path / "nan.nc")
+
+
+def test_every_file_gets_the_cf_global_attributes(tmp_path: Path) -> None:
+    from octoarm.io.cf import CONVENTIONS
+
+    path = netcdf.write_dataset(_dataset().assign_attrs(title="a test"), tmp_path / "run.nc")
+    first = netcdf.read_dataset(path)
+    assert first.attrs["Conventions"] == CONVENTIONS == "CF-1.11"
+    assert first.attrs["title"] == "a test"
+    assert first.attrs["source"] == f"octoarm {first.attrs['octoarm_version']}"
+    assert "Held, Yekutieli & Flash" in first.attrs["references"]
+    assert first["time"].attrs["standard_name"] == "time"
+    # a file read back and written again keeps its history and adds a line
+    again = netcdf.read_dataset(netcdf.write_dataset(first, tmp_path / "again.nc"))
+    assert again.attrs["history"].startswith(first.attrs["history"] + "\n")
+    assert len(again.attrs["history"].splitlines()) == 2
 
 
 @pytest.mark.parametrize("existing", [False, True])

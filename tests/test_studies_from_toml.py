@@ -9,6 +9,7 @@ compiled kernels with the other study tests.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -136,3 +137,146 @@ def test_bending_runs_from_the_file_alone(folder):
     assert stored["study"]["bending"]["bend_angles_deg"] == [0.0, 10.0]
     with xr.open_dataset(out / "bending.nc", engine="h5netcdf") as ds:
         np.testing.assert_allclose(ds["bend_angle"].values, [0.0, 10.0], atol=1e-3)
+
+
+#: Every file the tiny runs write: the five studies' and ``octoarm simulate``'s.
+FILES = {"reaching": "out", "theory": "out", "robustness": "out", "probe_interval": "out",
+         "bending": "bend_out", "simulate": "out"}
+
+
+def _write(folder, name):
+    """Run (or reuse, after the tests above) the command that writes ``name``'s file."""
+    out = folder / FILES[name]
+    if name == "simulate":
+        argv = ["simulate", str(folder / "tiny.toml"), "-o", str(out / "simulate.nc")]
+    elif name == "bending":
+        argv = ["bending", "--config", str(folder / "bend.toml"), "-o", str(out), "--no-figures"]
+    else:
+        argv = [name.replace("_", "-"), "--config", str(folder / "tiny.toml"), "-o", str(out),
+                "--no-figures"]
+    assert main(argv + ["--no-progress"]) == 0
+    return out / f"{name}.nc"
+
+
+@pytest.mark.parametrize("name", list(FILES))
+def test_every_file_follows_cf(folder, name):
+    """CF-1.11: a long_name on every variable, UDUNITS units, the global attributes, flags."""
+    cf_units = pytest.importorskip("cf_units")
+    pytest.importorskip("cf_xarray")
+    path = _write(folder, name)
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        assert ds.attrs["Conventions"] == "CF-1.11"
+        assert ds.attrs["title"] and ds.attrs["institution"] and ds.attrs["history"]
+        assert ds.attrs["source"].startswith("octoarm ")
+        assert "ICRA 2012" in ds.attrs["references"]
+        assert "94:1443-1458" in ds.attrs["references"]
+        unlabelled = [v for v in ds.variables if not ds[v].attrs.get("long_name")]
+        assert not unlabelled, f"{name}: no long_name on {unlabelled}"
+        for v in ds.variables:
+            units = ds[v].attrs.get("units")
+            if units is not None:
+                cf_units.Unit(units)  # raises ValueError on a string UDUNITS cannot parse
+            if "flag_values" in ds[v].attrs:
+                meanings = ds[v].attrs["flag_meanings"].split()
+                assert len(meanings) == len(np.atleast_1d(ds[v].attrs["flag_values"])), v
+        # cf-xarray finds the variables by their CF attributes
+        if "time" in ds.variables:
+            assert ds.cf.standard_names["time"] == ["time"]
+            assert ds.cf["time"].name == "time"
+        if name == "reaching":
+            has = ds["has_bend"].values.astype(bool)
+            np.testing.assert_array_equal((ds["has_bend"].cf == "bend").values, has)
+            # missing values: NaN exactly where there is no bend, the site a declared fill value
+            arc = ds["bend_arc_position"].values
+            assert np.all(np.isnan(arc) == ~has) and np.all(arc[has] >= 0)
+            assert np.all(np.isnan(ds["bend_site"].values) == ~has)
+    if name == "reaching":
+        with xr.open_dataset(path, engine="h5netcdf", mask_and_scale=False) as raw:
+            assert raw["bend_site"].dtype.kind == "i"
+            assert raw["bend_site"].attrs["_FillValue"] == -1
+
+
+def test_report_model_choices_are_the_configuration_run(folder):
+    """A non-default run (1 ms probes, another drag coefficient, 3 segments) shows in the report."""
+    from octoarm.experiments.common import run_study
+    from octoarm.experiments.registry import get_study
+    from octoarm.report.html import model_choices, write_report
+
+    custom = {"probe.interval_s": 0.001, "arm.c_tan": 0.05}
+    reach = run_study(get_study("reaching"), folder / "custom", config=folder / "tiny.toml",
+                      overrides=custom, progress=False, figures=False)
+    bend = run_study(get_study("bending"), folder / "bend_out", config=folder / "bend.toml",
+                     progress=False, figures=False)
+    assert reach.config.probe.interval_s == 0.001
+    with xr.open_dataset(reach.dataset_path, engine="h5netcdf") as ds:
+        assert read_config(ds)["probe"]["interval_s"] == 0.001  # the file was computed with it
+    outputs = {"reaching": reach, "bending": bend}
+    page = write_report(folder / "custom" / "report.html", outputs, quick=True).read_text()
+    table = {item: value for item, _, value in model_choices(outputs)}
+    expected = {
+        "octoarm: probe interval": "1 ms in 16 fixed Rodas4 steps, F_ext 0.012 N in 16 directions",
+        "12.2 drag": "C_tan 0.05",
+        "12.6 drift control and integrator": "rtol 0.0001, step ceiling 0.005 s",
+        "12.14 segment count": "N = 3",
+        "12.16 bending-arm size": "square segments, N = 3, L = 0.036 m, w = l = L/N = 12 mm",
+        "12.5 initial bent posture": "straight 0.012 m, arc radius 0.02 m through 30.0 deg",
+    }
+    for item, text in expected.items():
+        assert text in table[item], (item, table[item])
+        assert text in page.replace("&#x27;", "'"), item
+    # the defaults read otherwise: the table follows the run, not the packaged configuration
+    default = {item: value for item, _, value in model_choices({})}
+    assert "2 ms in 16" in default["octoarm: probe interval"]
+    assert all(text not in default[item] for item, text in expected.items()), default
+
+
+#: Each study's figure functions (module, names), drawn from its tiny file.
+FIGURES = {
+    "reaching": ("octoarm.plot.stiffness", ("figure1", "figure2", "figure3")),
+    "theory": ("octoarm.plot.theory", ("figure11", "figure12")),
+    "robustness": ("octoarm.plot.robustness", ("figure13", "sweep_figure")),
+    "probe_interval": ("octoarm.plot.probe_interval", ("figure_probe_interval",)),
+    "bending": ("octoarm.plot.bending", ("figure4", "figure5", "figure6")),
+}
+_UNIT = re.compile(r"\(([^()]|\([^()]*\))+\)\s*$")  # "... (unit)" at the end of a label
+
+
+def _categorical(ticks) -> bool:
+    """Whether an axis' tick labels are names (a category axis), not numbers."""
+    texts = [t.get_text().replace("\u2212", "-") for t in ticks if t.get_text()]
+    if not texts:
+        return False
+    try:
+        [float(t) for t in texts]
+    except ValueError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("name", list(FIGURES))
+def test_figures_are_returned_with_units_on_every_axis(folder, name, tmp_path):
+    """figureN(ds) -> Figure, drawn without pyplot; every labelled axis says its unit."""
+    import importlib
+    import sys
+
+    from matplotlib.figure import Figure
+
+    from octoarm.plot._style import save_figure
+
+    module, names = FIGURES[name]
+    ds = xr.load_dataset(_write(folder, name), engine="h5netcdf")
+    plot = importlib.import_module(module)
+    for fname in names:
+        fig = getattr(plot, fname)(ds)
+        assert isinstance(fig, Figure), fname
+        axes = [ax for ax in fig.axes if ax.get_visible() and ax.axison]
+        assert axes, fname
+        for ax in axes:
+            for label, ticks in ((ax.get_xlabel(), ax.get_xticklabels()),
+                                 (ax.get_ylabel(), ax.get_yticklabels())):
+                if label and not _categorical(ticks):  # a category axis has no unit
+                    assert _UNIT.search(label), (fname, label)
+            assert ax.get_xlabel() or ax.get_ylabel(), (fname, ax.get_title())
+        path = save_figure(fig, tmp_path / f"{fname}.png")
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "matplotlib.pyplot" not in sys.modules or not sys.modules["matplotlib.pyplot"].get_fignums()

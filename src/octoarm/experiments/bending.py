@@ -236,8 +236,8 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingStudyConfi
     field = measure_stiffness(model, states, jnp.asarray(acts), sites, probe, progress=progress)
     ds = probed_dataset(params, model, field, angles, sites, probe, probe_steps,
                         dim="bend_angle", alt_names=(*ALT_VARIABLES, "eig_major", "eig_minor"))
-    ds["bend_angle"].attrs.update(units="deg", long_name="steady bend angle theta_N - theta_1")
-    ds["target_bend_angle"] = ("bend_angle", np.asarray(settings.bend_angles_deg), {"units": "deg"})
+    ds["bend_angle"].attrs.update(units="degree", long_name="steady bend angle theta_N - theta_1")
+    ds["target_bend_angle"] = ("bend_angle", np.asarray(settings.bend_angles_deg), {"units": "degree"})
     ds["log_activation_ratio"] = ("bend_angle", ratios, {"units": "1", "long_name": "ln(a_D / a_V)"})
     ds["dorsal_activation"] = ("bend_angle", acts[:, params.n_segments], {"units": "1"})
     ds["ventral_activation"] = ("bend_angle", acts[:, 0], {"units": "1"})
@@ -253,7 +253,7 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingStudyConfi
         ts, approach, status = _approach(params, state0, acts, settings, control)
         ds = ds.assign_coords(settle_time=("settle_time", ts, {"units": "s"}))
         ds["approach_bend_angle"] = (("bend_angle", "settle_time"), approach, {
-            "units": "deg", "long_name": "bend angle simulated from the straight rest shape"})
+            "units": "degree", "long_name": "bend angle simulated from the straight rest shape"})
         ds["approach_status"] = ("bend_angle", status.astype(np.int64), {"long_name": "0: ok"})
     ds = ds.assign_coords(side=["ventral", "dorsal"])
     ds.attrs.update(
@@ -495,9 +495,10 @@ class BendingStudy(AbstractStudy):
 
     def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot import bending as bplot
+        from octoarm.plot._style import save_figure
 
         return {
-            "fig4": bplot.figure4(ds, out / "fig4_bent_arms.png"),
-            "fig5": bplot.figure5(ds, out / "fig5_axes_vs_bend.png"),
-            "fig6": bplot.figure6(ds, out / "fig6_size_shape_orientation_vs_bend.png"),
+            "fig4": save_figure(bplot.figure4(ds), out / "fig4_bent_arms.png"),
+            "fig5": save_figure(bplot.figure5(ds), out / "fig5_axes_vs_bend.png"),
+            "fig6": save_figure(bplot.figure6(ds), out / "fig6_size_shape_orientation_vs_bend.png"),
         }

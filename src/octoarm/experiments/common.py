@@ -267,19 +267,22 @@ def is_current(path: Path, config: Mapping[str, Any]) -> bool:
 
 
 def reuse_or_compute(path: Path, config: Mapping[str, Any], compute, *, recompute: bool = False,
-                     allow_nonfinite=None) -> tuple[xr.Dataset, bool]:
+                     allow_nonfinite=None, title: str | None = None) -> tuple[xr.Dataset, bool]:
     """The dataset at ``path`` if it was written from ``config``, else ``compute()`` written there.
 
     Returns ``(dataset, reused)``. ``config`` must be JSON-able and include
     everything the result depends on; :func:`code_version` is added to it,
     so a change of the code recomputes. ``allow_nonfinite(ds)``: the
-    variables of the computed dataset allowed to hold NaN. The write is
+    variables of the computed dataset allowed to hold NaN. ``title``: the
+    file's CF ``title`` where the dataset sets none. The write is
     atomic, so an interrupted run leaves either the old file or none.
     """
     path = Path(path)
     if not recompute and is_current(path, config):
         return read_dataset(path), True
     ds = compute()
+    if title is not None:
+        ds.attrs.setdefault("title", title)
     allowed = allow_nonfinite(ds) if allow_nonfinite is not None else ()
     write_dataset(ds, path, {**dict(config), "code_version": code_version()},
                   allow_nonfinite=allowed)
@@ -384,7 +387,8 @@ def run_study(
     path = out / study.file_name
     ds, reused = reuse_or_compute(path, identity,
                                   lambda: study.compute(cfg, inputs, progress=progress),
-                                  recompute=recompute, allow_nonfinite=study.nonfinite_variables)
+                                  recompute=recompute, allow_nonfinite=study.nonfinite_variables,
+                                  title=f"octoarm {study.name} study: {study.title}")
     extra = study.supplement(cfg, inputs, out, recompute=recompute, progress=progress)
     summary = study.summarise(ds, extra)
     comparisons = study.comparisons(summary)

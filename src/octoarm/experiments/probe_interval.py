@@ -165,8 +165,8 @@ METRICS = ("tangential_stiffness", "size", "orientation", "delta_orientation")
 METRIC_ATTRS = {
     "tangential_stiffness": {"units": "N/m", "long_name": "t^T K t, t the local arm tangent"},
     "size": {"units": "(N/m)^2", "long_name": "ellipse area pi eig_major eig_minor"},
-    "orientation": {"units": "deg", "long_name": "angle of the major axis from +x"},
-    "delta_orientation": {"units": "deg", "long_name": "major axis minus local tangent, in (-90, 90]"},
+    "orientation": {"units": "degree", "long_name": "angle of the major axis from +x"},
+    "delta_orientation": {"units": "degree", "long_name": "major axis minus local tangent, in (-90, 90]"},
 }
 
 
@@ -509,5 +509,7 @@ class ProbeIntervalStudy(AbstractStudy):
 
     def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot.probe_interval import figure_probe_interval
+        from octoarm.plot._style import save_figure
 
-        return {"fig_probe_interval": figure_probe_interval(ds, out / "fig_probe_interval.png")}
+        return {"fig_probe_interval": save_figure(figure_probe_interval(ds),
+                                                 out / "fig_probe_interval.png")}

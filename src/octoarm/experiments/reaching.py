@@ -48,6 +48,8 @@ PAPER_REACHING = {
 ALT_VARIABLES = ("K", "size", "shape", "delta_orientation", "tangential_stiffness",
                  "perpendicular_stiffness", "eig_error_major", "eig_error_minor")
 
+#: ``bend_site`` where the arm has no bend: the variable's declared fill value (``_FillValue``).
+NO_BEND_SITE = -1
 ACTIVE_THRESHOLD = 0.5  # a site counts as activated when its muscles' mean activation exceeds this
 
 
@@ -116,8 +118,8 @@ def stiffness_dataset(
         "size": (d2, np.asarray(el.size), {"units": "(N/m)^2",
                  "long_name": "ellipse area pi eig_major eig_minor"}),
         "shape": (d2, np.asarray(el.shape), {"units": "1", "long_name": "eig_major / eig_minor"}),
-        "orientation": (d2, np.asarray(el.orientation_deg), {"units": "deg"}),
-        "delta_orientation": (d2, np.asarray(el.delta_orientation_deg), {"units": "deg",
+        "orientation": (d2, np.asarray(el.orientation_deg), {"units": "degree"}),
+        "delta_orientation": (d2, np.asarray(el.delta_orientation_deg), {"units": "degree",
                               "long_name": "major axis minus local tangent, in (-90, 90]"}),
         "tangential_stiffness": (d2, np.asarray(el.tangential_stiffness), {"units": "N/m"}),
         "perpendicular_stiffness": (d2, np.asarray(el.perpendicular_stiffness), {"units": "N/m"}),
@@ -209,11 +211,17 @@ def run_reaching(
         traj.positions, front_arc_position=front, rest_arc_positions=params.rest_arc_positions
     )
     has = np.asarray(bend.has_bend)
-    bend_site = np.where(has, np.asarray(bend.boundary) - 1, -1)
-    ds["bend_site"] = ("time", bend_site.astype(np.int64), {"units": "1", "long_name": "site of the bend point, -1 if none"})
-    ds["bend_arc_position"] = ("time", np.where(has, np.asarray(bend.arc_position), -1.0),
-                               {"units": "m", "long_name": "rest arc position of the bend, -1 if none"})
-    ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "deg"})
+    bend_site = np.where(has, np.asarray(bend.boundary) - 1, NO_BEND_SITE)
+    ds["has_bend"] = ("time", has.astype(np.int8), {
+        "long_name": "whether the arm has a bend point", "flag_values": np.array([0, 1], np.int8),
+        "flag_meanings": "no_bend bend"})
+    ds["bend_site"] = ("time", bend_site.astype(np.int64), {
+        "units": "1", "long_name": "probe site of the bend point (missing where has_bend is 0)",
+        "_FillValue": NO_BEND_SITE})
+    ds["bend_arc_position"] = ("time", np.where(has, np.asarray(bend.arc_position), np.nan), {
+        "units": "m", "long_name": "rest arc position of the bend point (NaN where has_bend is 0)",
+        "_FillValue": np.nan})
+    ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "degree"})
     ds["positions"] = (("time", "boundary", "side", "component"), np.asarray(traj.positions), {"units": "m"})
     ds["velocities"] = (
         ("time", "boundary", "side", "component"), np.asarray(traj.velocities), {"units": "m/s"}
@@ -231,6 +239,18 @@ def run_reaching(
         max_area_error=float(traj.max_area_error),
     )
     return ds, traj
+
+
+def bend_sites(ds: xr.Dataset) -> np.ndarray:
+    """The bend site at each time as integers, :data:`NO_BEND_SITE` (-1) where there is no bend.
+
+    Reads ``has_bend`` and ``bend_site`` whether ``bend_site`` is the
+    integer variable as computed or as read back by xarray (decoded to float
+    with NaN at the declared fill value).
+    """
+    has = np.asarray(ds["has_bend"].values).astype(bool)
+    site = np.asarray(ds["bend_site"].values)
+    return np.where(has, np.nan_to_num(site, nan=NO_BEND_SITE), NO_BEND_SITE).astype(np.int64)
 
 
 def _nanmedian(x):
@@ -252,7 +272,8 @@ def reaching_summary(ds: xr.Dataset) -> dict:
     maximum) that happens after the first time the bend's rest arc position
     exceeds the site's; the linear share is the same for size itself.
     """
-    bend = ds["bend_site"].values
+    bend = bend_sites(ds)
+    has = np.asarray(ds["has_bend"].values).astype(bool)
     n_t, n_s = ds.sizes["time"], ds.sizes["site"]
     sites = np.arange(n_s)[None, :]
     active = ds["site_activation"].values > ACTIVE_THRESHOLD
@@ -278,7 +299,7 @@ def reaching_summary(ds: xr.Dataset) -> dict:
         if final > 0:
             above = np.flatnonzero(col >= 0.5 * final)
             onset[s] = times[above[0]] if above.size else np.nan
-        passed = np.flatnonzero((bend_arc > arc[s]) | ((bend_arc < 0) & (times > 0.5)))
+        passed = np.flatnonzero((has & (bend_arc > arc[s])) | (~has & (times > 0.5)))
         if passed.size and final > col[0]:
             t_pass = passed[0]
             # floor at 1e-6 of the final size: an unactivated site's ellipse can have
@@ -472,10 +493,11 @@ class ReachingStudy(AbstractStudy):
 
     def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot import stiffness as splot
+        from octoarm.plot._style import save_figure
 
         return {
-            "fig1": splot.figure1(ds, out / "fig1_probe.png"),
-            "fig2": splot.figure2(ds, out / "fig2_ellipses.png"),
-            "fig3": splot.figure3(ds, out / "fig3_size_shape_orientation.png"),
+            "fig1": save_figure(splot.figure1(ds), out / "fig1_probe.png"),
+            "fig2": save_figure(splot.figure2(ds), out / "fig2_ellipses.png"),
+            "fig3": save_figure(splot.figure3(ds), out / "fig3_size_shape_orientation.png"),
             "animation": splot.animate_ellipses(ds, out / "reaching_ellipses.gif"),
         }

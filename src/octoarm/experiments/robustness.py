@@ -578,10 +578,11 @@ class RobustnessStudy(AbstractStudy):
 
     def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot import robustness as rplot
+        from octoarm.plot._style import save_figure
 
         return {
-            "fig13": rplot.figure13(ds, out / "fig13_robustness.png"),
-            "sweep": rplot.sweep_figure(ds, out / "fig_robustness_sweep.png"),
+            "fig13": save_figure(rplot.figure13(ds), out / "fig13_robustness.png"),
+            "sweep": save_figure(rplot.sweep_figure(ds), out / "fig_robustness_sweep.png"),
         }
 
 

@@ -479,8 +479,9 @@ class TheoryStudy(AbstractStudy):
 
     def figures(self, ds: xr.Dataset, out: Path) -> dict[str, Path]:
         from octoarm.plot import theory as tplot
+        from octoarm.plot._style import save_figure
 
         return {
-            "fig11": tplot.figure11(ds, out / "fig11_theory_vs_simulation.png"),
-            "fig12": tplot.figure12(ds, out / "fig12_model_errors.png"),
+            "fig11": save_figure(tplot.figure11(ds), out / "fig11_theory_vs_simulation.png"),
+            "fig12": save_figure(tplot.figure12(ds), out / "fig12_model_errors.png"),
         }

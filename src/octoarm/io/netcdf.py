@@ -8,7 +8,14 @@ temporary file in the destination directory, flushed to disk with
 either the previous file or the complete new one, never a partial file.
 
 Before writing, every floating-point variable is checked to be finite:
-results must never contain NaN or inf (STYLE.md, test rule 11).
+results must never contain NaN or inf (STYLE.md, test rule 11), except
+missing values a variable declares (a NaN ``_FillValue``) and variables
+listed in ``allow_nonfinite``.
+
+Every file follows the CF-1.11 conventions (:mod:`octoarm.io.cf`): the
+variables get their ``long_name`` from :func:`octoarm.io.cf.annotate`, and
+the global attributes ``Conventions``, ``title``, ``institution``,
+``source``, ``references`` and ``history`` are set here.
 
 Metadata written as global attributes:
 
@@ -44,6 +51,7 @@ import tomli_w
 import xarray as xr
 
 import octoarm
+from octoarm.io import cf
 
 #: Seconds to wait for ``git rev-parse HEAD`` before giving up on the revision.
 GIT_TIMEOUT_S = 5.0
@@ -270,8 +278,24 @@ def _nonfinite_count(values: np.ndarray) -> int:
     return int(values.size - np.count_nonzero(np.isfinite(values)))
 
 
+def declared_fill(variable: xr.Variable) -> Any:
+    """The missing value a variable declares (``_FillValue`` in its attributes or encoding), or None."""
+    for source in (variable.attrs, variable.encoding):
+        if "_FillValue" in source and source["_FillValue"] is not None:
+            return source["_FillValue"]
+    return None
+
+
+def _declares_nan(variable: xr.Variable) -> bool:
+    fill = declared_fill(variable)
+    return fill is not None and bool(np.isnan(np.asarray(fill, dtype=np.float64)))
+
+
 def check_finite(ds: xr.Dataset, allow_nonfinite: Iterable[str] = ()) -> None:
     """Raise if any floating (or complex) variable of ``ds`` holds NaN or inf.
+
+    A variable that declares NaN as its missing value (``_FillValue`` NaN,
+    in its attributes or its encoding) may hold NaN, but not inf.
 
     Args:
         ds: the dataset; data variables and coordinates are checked.
@@ -293,7 +317,10 @@ def check_finite(ds: xr.Dataset, allow_nonfinite: Iterable[str] = ()) -> None:
     for name, variable in ds.variables.items():
         if name in allowed or variable.dtype.kind not in "fc":
             continue
-        count = _nonfinite_count(np.asarray(variable.values))
+        values = np.asarray(variable.values)
+        if _declares_nan(variable):
+            values = values[~np.isnan(values)]
+        count = _nonfinite_count(values)
         if count:
             raise ValueError(
                 f"variable {name!r} (dims {variable.dims}, shape {variable.shape}) holds "
@@ -317,12 +344,18 @@ def prepare_dataset(ds: xr.Dataset, config: Mapping[str, Any] | None = None) -> 
 
     Returns:
         The copy, with every variable's and the global attributes converted by
-        :func:`netcdf_attr`, ``config_toml``, ``config_json`` and the
-        :func:`provenance` entries set.
+        :func:`netcdf_attr`, the CF attributes of :func:`octoarm.io.cf.annotate`
+        and :func:`octoarm.io.cf.global_attributes`, ``config_toml``,
+        ``config_json`` and the :func:`provenance` entries set.  A
+        ``_FillValue`` attribute moves to the variable's encoding (xarray
+        writes it from there).
     """
-    out = ds.copy(deep=False)
+    out = cf.annotate(ds)
     for variable in out.variables.values():
-        variable.attrs = _netcdf_attrs(variable.attrs)
+        attrs = dict(variable.attrs)
+        if "_FillValue" in attrs:  # xarray's encoder takes the fill value from the encoding
+            variable.encoding = {**variable.encoding, "_FillValue": attrs.pop("_FillValue")}
+        variable.attrs = _netcdf_attrs(attrs)
     attrs = _netcdf_attrs(out.attrs)
     if config is not None:
         attrs["config_toml"] = config_to_toml(config)
@@ -330,7 +363,10 @@ def prepare_dataset(ds: xr.Dataset, config: Mapping[str, Any] | None = None) -> 
     else:
         attrs.setdefault("config_toml", "")
         attrs.setdefault("config_json", "{}")
-    attrs.update(provenance())
+    origin = provenance()
+    attrs.update(origin)
+    attrs.update(cf.global_attributes(ds, version=origin["octoarm_version"],
+                                      created_utc=origin["octoarm_created_utc"]))
     out.attrs = attrs
     return out
 
@@ -421,6 +457,7 @@ __all__ = [
     "check_finite",
     "config_to_json",
     "config_to_toml",
+    "declared_fill",
     "netcdf_attr",
     "prepare_dataset",
     "provenance",

@@ -115,8 +115,13 @@ def segment_activation(activations, n_segments: int) -> np.ndarray:
     )
 
 
-def _var(dims, values, units: str, long_name: str) -> tuple:
-    return (dims, np.asarray(values), {"units": units, "long_name": long_name})
+#: Value of the integer bend variables (``bend_boundary``, ``bend_region_*``) with no bend:
+#: their declared ``_FillValue``.
+NO_BEND = -1
+
+
+def _var(dims, values, units: str, long_name: str, extra: Mapping[str, Any] | None = None) -> tuple:
+    return (dims, np.asarray(values), {"units": units, "long_name": long_name, **(extra or {})})
 
 
 def trajectory_to_dataset(
@@ -196,24 +201,31 @@ def trajectory_to_dataset(
         rest_arc_positions=rest_arc,
     )
     t = ("time",)
+    has = np.asarray(bend.has_bend, dtype=bool)
+    no_bend = {"_FillValue": NO_BEND}  # the integer variables' declared missing value
     data |= {
         "turn_deg": _var(
             ("time", "boundary"),
             np.degrees(np.asarray(boundary_turns(positions))),
-            "deg",
+            "degree",
             "turn between adjacent segments at each boundary",
         ),
-        "bend_has_bend": _var(
-            t, np.asarray(bend.has_bend, dtype=np.int8), "1", "1 if a turn exceeds the threshold"
-        ),
-        "bend_boundary": _var(t, bend.boundary, "1", "bend boundary (-1: no bend)"),
+        "bend_has_bend": (t, has.astype(np.int8), {
+            "long_name": "whether a turn exceeds the threshold (a bend point exists)",
+            "flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "no_bend bend"}),
+        "bend_boundary": _var(t, bend.boundary, "1", "bend boundary (missing: no bend)", no_bend),
         "bend_arc_position": _var(
-            t, bend.arc_position, "m", "bend rest arc position, sub-segment (-1: no bend)"
+            t, np.where(has, np.asarray(bend.arc_position), np.nan), "m",
+            "bend rest arc position, sub-segment (NaN: no bend)", {"_FillValue": np.nan},
         ),
         "bend_point": _var(("time", "component"), bend.point, "m", "bend point (c_0: no bend)"),
-        "bend_turn_deg": _var(t, bend.turn_deg, "deg", "signed turn at the bend boundary"),
-        "bend_region_start": _var(t, bend.region_start, "1", "first boundary of the bend region"),
-        "bend_region_end": _var(t, bend.region_end, "1", "last boundary of the bend region"),
+        "bend_turn_deg": _var(t, bend.turn_deg, "degree", "signed turn at the bend boundary"),
+        "bend_region_start": _var(
+            t, bend.region_start, "1", "first boundary of the bend region (missing: no bend)", no_bend
+        ),
+        "bend_region_end": _var(
+            t, bend.region_end, "1", "last boundary of the bend region (missing: no bend)", no_bend
+        ),
         "bend_n_regions": _var(t, bend.n_regions, "1", "number of above-threshold regions"),
         "max_curvature_boundary": _var(
             t, bend.max_curvature_boundary, "1", "interior boundary of largest |curvature|"
@@ -242,6 +254,7 @@ def trajectory_to_dataset(
     }
     law = params.muscle_law
     attrs: dict[str, Any] = {
+        "title": f"octoarm simulation of a {n}-segment {params.shape_name} arm",
         "n_segments": n,
         "arm_shape": params.shape_name,
         "muscle_law": law.name,

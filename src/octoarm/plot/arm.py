@@ -27,7 +27,6 @@ from typing import NamedTuple
 import numpy as np
 from matplotlib.animation import PillowWriter
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.collections import PolyCollection
 from matplotlib.colors import Colormap, LinearSegmentedColormap, Normalize
@@ -36,6 +35,7 @@ from matplotlib.lines import Line2D
 
 from octoarm.io.netcdf import atomic_path
 from octoarm.model.layout import DORSAL, VENTRAL
+from octoarm.plot._style import new_figure, save_figure
 
 #: Activation colour scale of the paper's figures: green (0) -> yellow -> red (1).
 ACTIVATION_CMAP: Colormap = LinearSegmentedColormap.from_list(
@@ -228,12 +228,6 @@ def draw_arm(
     return ArmArtists(segments, outline_line)
 
 
-def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
-    figure = Figure(figsize=figsize, dpi=dpi, layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
-
-
 def _single_figsize(limits: tuple[tuple[float, float], tuple[float, float]]) -> tuple[float, float]:
     """Figure size (in) of one arm panel plus colorbar, following the limits' aspect."""
     (x0, x1), (y0, y1) = limits
@@ -258,12 +252,6 @@ def _set_limits(ax: Axes, limits: tuple[tuple[float, float], tuple[float, float]
     ax.set_xlim(*limits[0])
     ax.set_ylim(*limits[1])
     ax.set_aspect("equal", adjustable="box")
-
-
-def _save_png(figure: Figure, path: Path, dpi: float) -> Path:
-    with atomic_path(path) as tmp:
-        figure.savefig(tmp, format="png", dpi=dpi)
-    return path
 
 
 def plot_snapshots(
@@ -318,18 +306,18 @@ def plot_snapshots(
     written: list[Path] = []
 
     for j, index in enumerate(chosen):
-        figure = _new_figure(_single_figsize(limits), dpi)
+        figure = new_figure(_single_figsize(limits), dpi)
         ax = figure.add_subplot()
         draw_arm(ax, x[index], a[index], cmap=cmap, vmin=vmin, vmax=vmax)
         _set_limits(ax, limits)
         ax.set_title(f"t = {t[index]:.3f} s")
         _colorbar(figure, ax, cmap, vmin, vmax, colorbar_label)
-        written.append(_save_png(figure, out_dir / f"{prefix}_snapshot_{j:02d}.png", dpi))
+        written.append(save_figure(figure, out_dir / f"{prefix}_snapshot_{j:02d}.png", dpi=dpi))
 
     n_cols = min(3, chosen.size)
     n_rows = -(-chosen.size // n_cols)
     panel_w, panel_h = _single_figsize(limits)
-    figure = _new_figure((panel_w * 0.75 * n_cols, (panel_h * 0.75) * n_rows + 0.5), dpi)
+    figure = new_figure((panel_w * 0.75 * n_cols, (panel_h * 0.75) * n_rows + 0.5), dpi)
     grid = figure.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True)
     for j, ax in enumerate(grid.flat):
         if j >= chosen.size:
@@ -341,7 +329,7 @@ def plot_snapshots(
         ax.set_title(f"t = {t[index]:.3f} s")
         ax.label_outer()
     _colorbar(figure, list(grid.flat), cmap, vmin, vmax, colorbar_label)
-    written.append(_save_png(figure, out_dir / f"{prefix}_snapshots.png", dpi))
+    written.append(save_figure(figure, out_dir / f"{prefix}_snapshots.png", dpi=dpi))
     return written
 
 
@@ -399,7 +387,7 @@ def animate_arm(
     chosen = frame_indices(t.size, max_frames)
     limits = arm_limits_mm(x)
 
-    figure = _new_figure(_single_figsize(limits), dpi)
+    figure = new_figure(_single_figsize(limits), dpi)
     ax = figure.add_subplot()
     _colorbar(figure, ax, cmap, vmin, vmax, colorbar_label)
     writer = PillowWriter(fps=fps)

@@ -8,22 +8,24 @@ from __future__ import annotations
 
 import numpy as np
 import xarray as xr
+from matplotlib.figure import Figure
 
 from octoarm.stiffness.sites import interior_sites
 from octoarm.plot.arm import arm_limits_mm, draw_arm
-from octoarm.plot.stiffness import _figure, _save, draw_ellipses
+from octoarm.plot._style import new_figure
+from octoarm.plot.stiffness import draw_ellipses
 
 
 def _pick(angles, targets):
     return [int(np.argmin(np.abs(angles - t))) for t in targets]
 
 
-def figure4(ds: xr.Dataset, path, angles_deg=(31.5, 63.0), major_mm: float = 5.0):
+def figure4(ds: xr.Dataset, angles_deg=(31.5, 63.0), major_mm: float = 5.0) -> Figure:
     """Figure 4: two steady bent arms with the stiffness ellipse at every site."""
     angles = ds["bend_angle"].values
     idx = _pick(angles, angles_deg)
     limits = arm_limits_mm(ds["positions"].values[idx])
-    fig = _figure((12, 5.5))
+    fig = new_figure((12, 5.5))
     axes = fig.subplots(1, len(idx), squeeze=False).ravel()
     for ax, i in zip(axes, idx):
         draw_arm(ax, ds["positions"].values[i], ds["segment_activation"].values[i])
@@ -33,7 +35,7 @@ def figure4(ds: xr.Dataset, path, angles_deg=(31.5, 63.0), major_mm: float = 5.0
         ax.set_title(f"steady bend {angles[i]:.1f} deg (a_D = {ds['dorsal_activation'].values[i]:.3f}, "
                      f"a_V = {ds['ventral_activation'].values[i]:.3f})")
     fig.suptitle("Stiffness ellipses (purple, each scaled to the same major axis) on bent arms")
-    return _save(fig, path)
+    return fig
 
 
 def _mean_sd(ds, name, sites):
@@ -41,11 +43,11 @@ def _mean_sd(ds, name, sites):
     return v.mean(axis=1), v.std(axis=1)
 
 
-def figure5(ds: xr.Dataset, path):
+def figure5(ds: xr.Dataset) -> Figure:
     """Figure 5: major and minor eigenvalues against bend angle; error bars = spread along the arm."""
     angles = ds["bend_angle"].values
     sites = interior_sites(ds.sizes["site"])
-    fig = _figure((11, 4.5))
+    fig = new_figure((11, 4.5))
     axes = fig.subplots(1, 2, squeeze=False).ravel()
     for ax, name, label in ((axes[0], "eig_major", "major"), (axes[1], "eig_minor", "minor")):
         m, sd = _mean_sd(ds, name, sites)
@@ -54,14 +56,14 @@ def figure5(ds: xr.Dataset, path):
         ax.set_ylabel(f"{label} eigenvalue (N/m)")
         ax.set_title(f"{label} axis: mean over sites {sites[0]}-{sites[-1]}, bars = 1 s.d. along the arm")
         ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
-def figure6(ds: xr.Dataset, path):
+def figure6(ds: xr.Dataset) -> Figure:
     """Figure 6: ellipse size, shape and orientation error against bend angle (mean and s.d. along the arm)."""
     angles = ds["bend_angle"].values
     sites = interior_sites(ds.sizes["site"])
-    fig = _figure((15, 4.5))
+    fig = new_figure((15, 4.5))
     axes = fig.subplots(1, 3, squeeze=False).ravel()
     for ax, name, ylabel in (
         (axes[0], "size", "size = pi eig_major eig_minor ((N/m)^2)"),
@@ -75,4 +77,4 @@ def figure6(ds: xr.Dataset, path):
         ax.grid(alpha=0.3)
     fig.suptitle(f"Ellipse size, shape and orientation against bend angle (sites {sites[0]}-{sites[-1]}; "
                  "bars = 1 s.d. along the arm)")
-    return _save(fig, path)
+    return fig

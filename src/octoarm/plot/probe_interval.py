@@ -21,9 +21,10 @@ from pathlib import Path
 import matplotlib as mpl
 import numpy as np
 import xarray as xr
+from matplotlib.figure import Figure
 from matplotlib.ticker import LogLocator
 
-from octoarm.plot.stiffness import _figure, _save
+from octoarm.plot._style import new_figure
 
 CO = "configuration_only"
 WE = "with_external"
@@ -50,7 +51,7 @@ def _positive(values, log: bool):
     return np.where(values > 0, values, np.nan) if log else values
 
 
-def figure_probe_interval(ds: xr.Dataset, path) -> Path:
+def figure_probe_interval(ds: xr.Dataset) -> Figure:
     """The estimate against dt_probe with both limits, per case (see the module docstring)."""
     cases = list(ds["case"].values)
     variants = [str(v) for v in ds["static_pressure_load"].values]
@@ -58,7 +59,7 @@ def figure_probe_interval(ds: xr.Dataset, path) -> Path:
     fdts = ds["finite_probe_interval_s"].values
     sites = _drawn_sites(ds.sizes["site"])
     colours = mpl.colormaps["tab10"]
-    fig = _figure((max(13.0, 4.2 * len(cases)), 10))
+    fig = new_figure((max(13.0, 4.2 * len(cases)), 10))
     axes = fig.subplots(len(ROWS), len(cases), squeeze=False, sharex=True)
     default = float(ds.attrs.get("default_probe_interval_s", 0.002))
     for ci, case in enumerate(cases):
@@ -103,7 +104,7 @@ def figure_probe_interval(ds: xr.Dataset, path) -> Path:
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8)
     fig.suptitle("Stiffness estimate against the probe interval, with its instantaneous (dt -> 0) "
                  "and relaxed (dt -> infinity) limits")
-    return _save(fig, path)
+    return fig
 
 
 def _legend_handles(ds, sites, variants, colours, default):

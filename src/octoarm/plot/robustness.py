@@ -21,8 +21,9 @@ from pathlib import Path
 import matplotlib as mpl
 import numpy as np
 import xarray as xr
+from matplotlib.figure import Figure
 
-from octoarm.plot.stiffness import _figure, _save
+from octoarm.plot._style import new_figure
 
 PAPER_PROXIMAL_PCT = 1.0
 PAPER_DISTAL_PCT = 41.0
@@ -33,13 +34,13 @@ def _index(values, target) -> int:
     return int(np.argmin(np.abs(np.asarray(values) - target)))
 
 
-def figure13(ds: xr.Dataset, path) -> Path:
+def figure13(ds: xr.Dataset) -> Figure:
     """Figure 13: percent change per segment of the tangential stiffness, 0.1 N vs 0.01 N."""
     ji = _index(ds["probe_interval_s"].values, ds.attrs["baseline_interval_s"])
     jl = _index(ds["force_n"].values, ds.attrs["large_force_n"])
     seg = ds["segment"].values
     change = ds["percent_change"].values[ji, jl]
-    fig = _figure((9, 7))
+    fig = new_figure((9, 7))
     ax_lin, ax_log = fig.subplots(2, 1, sharex=True)
     colors = np.where(seg <= N_PROXIMAL, "#1565c0", "#c62828")
     ax_lin.bar(seg, np.nan_to_num(change), color=colors)
@@ -65,7 +66,7 @@ def figure13(ds: xr.Dataset, path) -> Path:
         f"F_ext = {ds.attrs['large_force_n']:g} N against {ds.attrs['baseline_force_n']:g} N, "
         f"dt_probe = {ds['probe_interval_s'].values[ji] * 1e3:g} ms"
     )
-    return _save(fig, path)
+    return fig
 
 
 def _sweep_segments(n_sites: int) -> list[int]:
@@ -74,7 +75,7 @@ def _sweep_segments(n_sites: int) -> list[int]:
     return sorted({int(max(p, 1)) for p in picks})
 
 
-def sweep_figure(ds: xr.Dataset, path) -> Path:
+def sweep_figure(ds: xr.Dataset) -> Figure:
     """Error vs probe force, change vs probe interval, and the Figure 13 change vs interval."""
     forces = ds["force_n"].values
     intervals = ds["probe_interval_s"].values
@@ -83,7 +84,7 @@ def sweep_figure(ds: xr.Dataset, path) -> Path:
     jl = _index(forces, ds.attrs["large_force_n"])
     segs = _sweep_segments(ds.sizes["site"])
     cmap = mpl.colormaps["viridis"]
-    fig = _figure((15, 5))
+    fig = new_figure((15, 5))
     ax_f, ax_i, ax_r = fig.subplots(1, 3)
     exact = bool(np.isfinite(ds["tangential_stiffness_linear"].values[ji]).any())
     if exact:
@@ -138,4 +139,4 @@ def sweep_figure(ds: xr.Dataset, path) -> Path:
         ax.set_xticks(intervals * 1e3, [f"{v * 1e3:g}" for v in intervals])
         ax.xaxis.set_minor_locator(mpl.ticker.NullLocator())
     fig.suptitle("Where the perturbation estimate is trustworthy (end of reaching)")
-    return _save(fig, path)
+    return fig

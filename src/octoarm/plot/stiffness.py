@@ -15,26 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from octoarm.io.netcdf import atomic_path
+from octoarm.plot._style import new_figure
 from octoarm.plot.arm import ACTIVATION_CMAP, ACTIVATION_LABEL, animate_arm, arm_limits_mm, draw_arm
 
 MM_PER_M = 1e3
-
-
-def _figure(figsize) -> Figure:
-    fig = Figure(figsize=figsize, dpi=110, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
 
 
 def ellipse_points_mm(center_mm, eig_major, eig_minor, orientation_deg, major_mm, n=48):
@@ -63,9 +49,9 @@ def draw_ellipses(ax, ds: xr.Dataset, ti: int, major_mm: float, color="#7b1fa2")
 
 
 def _mark_bend(ax, ds, ti):
-    b = int(ds["bend_site"].values[ti])
-    if b < 0:
+    if not bool(ds["has_bend"].values[ti]):
         return
+    b = int(ds["bend_site"].values[ti])
     p = MM_PER_M * ds["site_point"].values[ti, b]
     t = ds["site_tangent"].values[ti, b]
     n = np.array([-t[1], t[0]])
@@ -77,11 +63,11 @@ def _nearest(values, target):
     return int(np.argmin(np.abs(np.asarray(values) - target)))
 
 
-def figure1(ds: xr.Dataset, path, time_s: float = 0.125, arc_m: float = 0.095, angle_deg: float = 45.0):
+def figure1(ds: xr.Dataset, time_s: float = 0.125, arc_m: float = 0.095, angle_deg: float = 45.0) -> Figure:
     """Figure 1: the arm at ``time_s`` with the probed site nearest ``arc_m`` from the base and a force arrow."""
     ti = _nearest(ds["time"].values, time_s)
     si = _nearest(ds["site_arc_position"].values, arc_m)
-    fig = _figure((7, 5))
+    fig = new_figure((7, 5))
     ax = fig.add_subplot()
     draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
     p = MM_PER_M * ds["site_point"].values[ti, si]
@@ -96,14 +82,14 @@ def figure1(ds: xr.Dataset, path, time_s: float = 0.125, arc_m: float = 0.095, a
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
     fig.colorbar(ScalarMappable(norm=Normalize(0, 1), cmap=ACTIVATION_CMAP), ax=ax, label=ACTIVATION_LABEL)
-    return _save(fig, path)
+    return fig
 
 
-def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), major_mm: float = 7.0):
+def figure2(ds: xr.Dataset, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), major_mm: float = 7.0) -> Figure:
     """Figure 2: ellipses on the arm at several times, segments coloured by activation, bend marked."""
     idx = [_nearest(ds["time"].values, t) for t in times_s]
     limits = arm_limits_mm(ds["positions"].values[idx])
-    fig = _figure((15, 9))
+    fig = new_figure((15, 9))
     axes = fig.subplots(2, 3, squeeze=False).ravel()
     for ax, ti in zip(axes, idx):
         draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
@@ -114,12 +100,12 @@ def figure2(ds: xr.Dataset, path, times_s=(0.125, 0.3, 0.45, 0.6, 0.75, 1.5), ma
         ax.set_title(f"t = {ds['time'].values[ti]:.3f} s")
     fig.suptitle("Stiffness ellipses (purple) during reaching, each scaled to the same major axis "
                  "with shape and angle kept; blue arrow: bend point")
-    return _save(fig, path)
+    return fig
 
 
-def figure3(ds: xr.Dataset, path, x: str = "time"):
+def figure3(ds: xr.Dataset, x: str = "time") -> Figure:
     """Figure 3: ellipse size, shape and delta orientation against time, one curve per site."""
-    fig = _figure((9, 10))
+    fig = new_figure((9, 10))
     axes = fig.subplots(3, 1, sharex=True)
     t = ds[x].values
     import matplotlib as mpl
@@ -132,11 +118,11 @@ def figure3(ds: xr.Dataset, path, x: str = "time"):
         shape = ds["shape"].values[:, s]
         axes[1].semilogy(t, np.where(shape > 0, shape, np.nan), color=col, lw=1)
         axes[2].plot(t, ds["delta_orientation"].values[:, s], color=col, lw=1)
-    if "bend_site" in ds:
-        b = ds["bend_site"].values
+    if "has_bend" in ds:
+        has = ds["has_bend"].values.astype(bool)
         for ax in axes:
             ax.grid(alpha=0.3)
-        axes[2].scatter(t[b >= 0], np.zeros((b >= 0).sum()), s=4, color="blue", label="bend present")
+        axes[2].scatter(t[has], np.zeros(has.sum()), s=4, color="blue", label="bend present")
     axes[0].set_ylabel("size = pi l_max l_min ((N/m)^2)")
     axes[1].set_ylabel("shape = l_max / l_min (-)")
     axes[2].set_ylabel("delta orientation (deg)")
@@ -144,7 +130,7 @@ def figure3(ds: xr.Dataset, path, x: str = "time"):
     sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(1, n_s), cmap=cmap)
     fig.colorbar(sm, ax=list(axes), label="site (boundary index from the base)")
     fig.suptitle("Stiffness ellipse size, shape and orientation relative to the arm tangent")
-    return _save(fig, path)
+    return fig
 
 
 def animate_ellipses(ds: xr.Dataset, path, major_mm: float = 5.0, max_frames: int = 101):

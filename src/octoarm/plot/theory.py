@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import xarray as xr
+from matplotlib.figure import Figure
 
-from octoarm.plot.stiffness import MM_PER_M, _figure, _save
+from octoarm.plot._style import new_figure
+from octoarm.plot.stiffness import MM_PER_M
 
 MODEL_STYLE = {
     "zero_rest_equilibrium": ("zero rest length, equilibrium (eq. 4)", "#1f77b4", "--"),
@@ -28,9 +30,9 @@ def _label(model: str) -> str:
     return MODEL_STYLE.get(model, (model, None, None))[0]
 
 
-def figure11(ds: xr.Dataset, path):
+def figure11(ds: xr.Dataset) -> Figure:
     """Figure 11: predicted and probed tangential stiffness (N/m) against rest arc position (mm)."""
-    fig = _figure((8, 5.5))
+    fig = new_figure((8, 5.5))
     ax = fig.add_subplot()
     arc = MM_PER_M * ds["site_arc_position"].values
     models = ds["model"].values.tolist()
@@ -68,12 +70,12 @@ def figure11(ds: xr.Dataset, path):
     ax.legend(fontsize=7.5, loc="best")
     ax.set_title(f"Analytic vs simulated tangential stiffness at the end of reaching "
                  f"(t = {float(ds.attrs['time_s']):.3g} s)")
-    return _save(fig, path)
+    return fig
 
 
-def figure12(ds: xr.Dataset, path):
+def figure12(ds: xr.Dataset) -> Figure:
     """Figure 12: mean absolute percent error (%) of each of the paper's four models."""
-    fig = _figure((8, 5))
+    fig = new_figure((8, 5))
     ax = fig.add_subplot()
     models = ds["model"].values.tolist()
     shown = [m for m in PAPER_ORDER if m in models]
@@ -97,4 +99,4 @@ def figure12(ds: xr.Dataset, path):
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     ax.set_title("Error of the analytical models against the simulated tangential stiffness")
-    return _save(fig, path)
+    return fig
