@@ -32,7 +32,7 @@ INSTITUTION = "octoarm contributors (open-source software)"
 #: Global attribute ``references``: the method and the model octoarm implements.
 REFERENCES = (
     "Held, Yekutieli & Flash, 'Characterizing the Stiffness of a Multi-Segment Flexible Arm "
-    "During Motion', IEEE International Conference on Robotics and Automation (ICRA), 2012; "
+    "During Motion', IEEE International Conference on Robotics and Automation (ICRA 2012); "
     "Yekutieli, Sagiv-Zohar, Aharonov, Engel, Hochner & Flash, 'Dynamic model of the octopus "
     "arm. I. Biomechanics of the octopus reaching movement', J Neurophysiol 94:1443-1458, 2005"
 )
