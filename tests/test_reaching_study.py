@@ -52,8 +52,11 @@ def test_reaching_cli_writes_every_output(tmp_path):
     ds = xr.open_dataset(out / "reaching.nc", engine="h5netcdf")
     assert ds.sizes["time"] == 3 and ds.sizes["site"] == 3  # 0, 0.3 s (quick grid) and the Figure 1 instant 0.125 s
     for var in ("K", "size", "shape", "orientation", "delta_orientation", "tangential_stiffness",
-                "perpendicular_stiffness", "eig_error_major", "eig_error_minor", "bend_site"):
+                "perpendicular_stiffness", "eig_error_major", "eig_error_minor"):
         assert np.all(np.isfinite(ds[var].values)), var
+    has = ds["has_bend"].values.astype(bool)  # bend_site: missing (NaN read back) where no bend
+    assert np.all(np.isfinite(ds["bend_site"].values[has]))
+    assert np.all(np.isnan(ds["bend_site"].values[~has]))
     assert ds["K"].attrs["units"] == "N/m"
     np.testing.assert_allclose(ds["site_arc_position"].values, [0.012, 0.024, 0.036])
     assert "probe_force_n" in ds.attrs and "config_toml" in ds.attrs
