@@ -2,6 +2,7 @@
 #   make reproduce   create .venv, install, run every study of the paper into out/ (report.html)
 #   make test        create .venv if needed, install, run the test suite (and its fast part on
 #                    the newest Python found, in .venv-newest)
+#   make docs        build the documentation site (Sphinx, warnings as errors) into docs/_build/html
 # Both install the exact tested package set of constraints.txt.
 PYTHON ?= python3
 # the newest Python the package is tested on: python3.13 on the PATH, else pyenv's 3.13
@@ -14,7 +15,7 @@ NEWEST_VENV := .venv-newest
 NEWEST_STAMP := $(NEWEST_VENV)/.installed
 PIP_INSTALL = -m pip install --quiet -c constraints.txt
 
-.PHONY: reproduce test test-newest bench clean
+.PHONY: reproduce test test-newest bench docs clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -46,10 +47,14 @@ $(NEWEST_STAMP): pyproject.toml constraints.txt
 	$(NEWEST_VENV)/bin/python $(PIP_INSTALL) -e ".[test]"
 	touch $(NEWEST_STAMP)
 
+docs: $(STAMP)
+	$(PY) $(PIP_INSTALL) -e ".[docs]"
+	$(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_probes.py
 	$(PY) benchmarks/bench_limits.py
 
 clean:
-	rm -rf $(VENV) $(NEWEST_VENV) out
+	rm -rf $(VENV) $(NEWEST_VENV) out docs/_build docs/tutorials/_pages

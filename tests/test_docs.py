@@ -84,7 +84,7 @@ def test_every_named_command_exists():
 def test_index_links_every_page():
     index = (DOCS / "index.md").read_text(encoding="utf-8")
     for path in DOC_FILES:
-        if path.name != "index.md":
+        if path.name not in ("index.md", "contents.md"):  # contents.md: the site's root
             assert f"({path.name})" in index, f"docs/index.md does not link {path.name}"
 
 
@@ -98,3 +98,25 @@ def test_python_examples_run(path, tmp_path, monkeypatch):
     for i, block in enumerate(python_blocks(path.read_text(encoding="utf-8"))):
         code = compile(block, f"{path.name}[python block {i}]", "exec")
         exec(code, namespace)  # noqa: S102 - the docs' own examples
+
+
+#: The tutorials: jupytext percent scripts, rendered in the site (docs/conf.py) and run here.
+TUTORIALS = sorted((DOCS / "tutorials").glob("*.py"))
+
+
+def test_site_lists_every_page_and_tutorial():
+    contents = (DOCS / "contents.md").read_text(encoding="utf-8")
+    for path in DOC_FILES:
+        if path.name != "contents.md":
+            assert f"\n{path.stem}\n" in contents, f"docs/contents.md does not list {path.name}"
+    for path in TUTORIALS:
+        assert f"tutorials/_pages/{path.stem}\n" in contents, path.name
+
+
+@pytest.mark.parametrize("path", TUTORIALS, ids=[p.stem for p in TUTORIALS])
+def test_tutorial_runs(path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    module = types.ModuleType(f"octoarm_tutorial_{path.stem}")
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    exec(compile(path.read_text(encoding="utf-8"), str(path), "exec"), module.__dict__)  # noqa: S102
+

@@ -1,0 +1,66 @@
+"""Sphinx configuration of octoarm's documentation site (``make docs``).
+
+The Markdown pages are read by myst-parser as they are; the API reference is
+generated from the docstrings by sphinx-autoapi (which reads the sources and
+imports nothing, so building the site needs no JAX device); the tutorials,
+jupytext percent scripts in ``tutorials/``, are turned into Markdown pages
+by jupytext when the site is built (their code is run by the tests).
+"""
+
+from __future__ import annotations
+
+import logging
+import pathlib
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+project = "octoarm"
+author = "octoarm contributors"
+root_doc = "contents"
+extensions = ["myst_parser", "autoapi.extension", "sphinx.ext.napoleon"]  # napoleon: Args: sections
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}  # autoapi writes .rst
+exclude_patterns = ["_build", "tutorials/*.py", "images/*.txt"]
+myst_heading_anchors = 4
+# links to files outside docs/ (../src, shared/); the registry's STUDIES is a lazy module
+# attribute (registry.__getattr__), which autoapi, reading the sources, cannot resolve
+suppress_warnings = ["myst.xref_missing", "autoapi.python_import_resolution"]
+
+autoapi_type = "python"
+autoapi_dirs = [str(HERE.parent / "src" / "octoarm")]
+autoapi_root = "api"
+autoapi_add_toctree_entry = False
+autoapi_keep_files = False
+autoapi_options = ["members", "undoc-members", "show-inheritance", "show-module-summary"]
+autoapi_python_class_content = "both"
+
+
+
+class _LazyAttributeFilter(logging.Filter):
+    """Drop autoapi's note on the placeholder it keeps for the unresolved lazy STUDIES import."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Unknown type: placeholder" not in record.getMessage()
+
+
+logging.getLogger("sphinx.autoapi._mapper").addFilter(_LazyAttributeFilter())
+
+html_theme = "alabaster"
+html_title = "octoarm"
+
+
+def _render_tutorials(app) -> None:
+    """Write each tutorial script as a MyST Markdown page in tutorials/_pages/."""
+    import jupytext
+
+    out = HERE / "tutorials" / "_pages"
+    out.mkdir(exist_ok=True)
+    for script in sorted((HERE / "tutorials").glob("*.py")):
+        notebook = jupytext.read(script)
+        text = jupytext.writes(notebook, fmt="md")
+        target = out / f"{script.stem}.md"
+        if not target.exists() or target.read_text() != text:
+            target.write_text(text)
+
+
+def setup(app):
+    app.connect("builder-inited", _render_tutorials)
