@@ -98,11 +98,14 @@ def reach_dataset(spec: RodSpec, times_s, sites=None, executor=None) -> xr.Datas
     positions = np.stack([rod_outline(spec, st.positions) for st in states])
     ds["positions"] = (("time", "boundary", "side", "xy"), positions, {"units": "m"})
     ds["segment_activation"] = (("time", "segment"), np.stack(acts), {"units": "1"})
-    # as an index into the probed sites (the figures' convention); -1 if none or not probed
+    # as an index into the probed sites (the figures' convention), missing where there is none
     where = {int(s): i for i, s in enumerate(sites)}
-    ds["bend_site"] = ("time", np.array([where.get(bend_site(spec, st.positions), -1)
-                                         for st in states], dtype=np.int64),
-                       {"units": "1", "long_name": "site of the bend point, -1 if none"})
+    site = np.array([where.get(bend_site(spec, st.positions), -1) for st in states], dtype=np.int64)
+    ds["has_bend"] = ("time", (site >= 0).astype(np.int8),
+                      {"long_name": "the rod has a bend point", "flag_values": np.array([0, 1], np.int8),
+                       "flag_meanings": "no_bend bend"})
+    ds["bend_site"] = ("time", site, {"units": "1", "_FillValue": -1,
+                                      "long_name": "site of the bend point (missing where has_bend is 0)"})
     ds.attrs.update(simulator="PyElastica", probe_force_n=PROBE.force_n,
                     probe_interval_s=PROBE.interval_s, probe_directions=PROBE.n_directions)
     return ds
@@ -110,6 +113,7 @@ def reach_dataset(spec: RodSpec, times_s, sites=None, executor=None) -> xr.Datas
 
 def main(out_dir: Path, times_s=None) -> xr.Dataset:
     """The study at 21 times over 1.2 s (every site), saved with Figures 2 and 3."""
+    from octoarm.plot._style import save_figure
     from octoarm.plot.stiffness import figure2, figure3
 
     times_s = np.round(np.linspace(0.0, 1.2, 21), 4) if times_s is None else times_s
@@ -118,8 +122,8 @@ def main(out_dir: Path, times_s=None) -> xr.Dataset:
     out_dir.mkdir(parents=True, exist_ok=True)
     ds.to_netcdf(out_dir / "reach.nc", engine="h5netcdf")
     picks = tuple(float(t) for t in np.asarray(times_s)[np.linspace(0, len(times_s) - 1, 6).astype(int)])
-    figure2(ds, out_dir / "elastica_fig2_ellipses.png", times_s=picks, major_mm=7.0)
-    figure3(ds, out_dir / "elastica_fig3_metrics.png")
+    save_figure(figure2(ds, times_s=picks, major_mm=7.0), out_dir / "elastica_fig2_ellipses.png")
+    save_figure(figure3(ds), out_dir / "elastica_fig3_metrics.png")
     return ds
 
 

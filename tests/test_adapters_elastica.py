@@ -172,7 +172,8 @@ def test_reach_example_builds_the_study_dataset(tmp_path):
     assert float(ds["relative_residual"].max()) < 0.05  # 16 directions, fit close to linear
     minor = ds["eig_minor"].values
     assert minor[1, 0] > 4.0 * minor[0, 0], minor
+    from octoarm.plot._style import save_figure
     from octoarm.plot.stiffness import figure2, figure3
-    assert figure2(ds, tmp_path / "f2.png", times_s=(0.0, 0.3)).stat().st_size > 0
-    assert figure3(ds, tmp_path / "f3.png").stat().st_size > 0
+    assert save_figure(figure2(ds, times_s=(0.0, 0.3)), tmp_path / "f2.png").stat().st_size > 0
+    assert save_figure(figure3(ds), tmp_path / "f3.png").stat().st_size > 0
     del sys.modules[spec_.name]
