@@ -200,9 +200,14 @@ OSC_K, OSC_C = 10.0, 0.5
 ODD_TARGETS = (0.1, 0.25, 0.7, 1.3, 1.9, 2.0, 3.14159)  # s: no natural step lands on them
 
 
+# (pcoeff, icoeff): the classical integral controller (the default) and a PI controller
+# (StepControl docstring; one of the pairs measured in issue 19)
+CONTROLLERS = {"integral": (0.0, 1.0), "PI": (0.3, 0.4)}
+
+
 @jax.jit
-def adaptive_oscillator(rtol, targets):
-    ctrl = StepControl(rtol=rtol, atol=1e-2 * rtol, h_max=f64(1.0))
+def adaptive_oscillator(rtol, targets, pcoeff=f64(0.0), icoeff=f64(1.0)):
+    ctrl = StepControl(rtol=rtol, atol=1e-2 * rtol, h_max=f64(1.0), pcoeff=pcoeff, icoeff=icoeff)
     return integrate_adaptive(
         _linear_acc(jnp.array([OSC_K, OSC_C])),
         f64(0.0),
@@ -213,17 +218,20 @@ def adaptive_oscillator(rtol, targets):
     )
 
 
-def test_adaptive_error_is_proportional_to_rtol():
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_adaptive_error_is_proportional_to_rtol(controller):
     """The damped oscillator through seven odd targets, rtol = 1e-3 .. 1e-10 (atol 1e-2 rtol,
     h_max 1 s so that the tolerance, not the step cap, sets the step): the error against the
-    closed form falls at every tightening, about as rtol (slope 1) and below 10 rtol."""
+    closed form falls at every tightening, about as rtol (slope 1) and below 10 rtol, with
+    either step-size controller."""
+    pcoeff, icoeff = (f64(c) for c in CONTROLLERS[controller])
     targets = jnp.asarray(ODD_TARGETS)
     q_ref, v_ref = oscillator_exact(OSC_K, OSC_C, 1.0, 1.0, np.asarray(ODD_TARGETS))
     ref = np.stack([q_ref, v_ref], axis=1)
     rtols = 10.0 ** -np.arange(3, 11)
     errors = []
     for rtol in rtols:
-        ys, _, stats = adaptive_oscillator(f64(rtol), targets)
+        ys, _, stats = adaptive_oscillator(f64(rtol), targets, pcoeff, icoeff)
         assert int(stats.status) == STATUS_OK
         errors.append(float(np.max(np.abs(np.asarray(ys) - ref))))
     errors = np.array(errors)

@@ -27,7 +27,9 @@ smooth in the applied force). Both are pure, ``jit``- and ``vmap``-able.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import functools
+from collections.abc import Callable, Iterator
 
 import equinox as eqx
 import jax
@@ -230,6 +232,31 @@ def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMa
     return rosenbrock_matrix_from_jacobian(jac, h)
 
 
+@functools.cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController  # the loaded BLAS libraries, found once
+
+    return ThreadpoolController()
+
+
+@contextlib.contextmanager
+def one_lapack_thread() -> Iterator[None]:
+    """Run the enclosed (compiled) calls with one BLAS/LAPACK thread, restoring the count after.
+
+    jaxlib's CPU LU (``getrf``) and triangular solves call the OpenBLAS that
+    ships with SciPy, which splits a factorisation over its threads once the
+    matrix has 10^4 entries or more: the arm's reduced stage matrix from N = 24
+    segments on. On the shared 2-core machine those threads spin against the
+    other processes: a default-reach step at N = 40 took 140-250 ms instead of
+    3-9 ms (4-7 against 115-330 steps/s measured in the same hour, at every
+    commit from the first benchmark on; issue 19). The integrators' matrices
+    are small enough that one thread is always faster. The limit applies to
+    the whole process while the block runs (OpenBLAS has one thread setting).
+    """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        yield
+
+
 @jax.custom_batching.custom_vmap
 def lu_factor_each(a: Float[Array, "n n"]):
     """``jax.scipy.linalg.lu_factor`` of one matrix per LAPACK call, also under ``vmap``.
@@ -316,6 +343,16 @@ def rodas4_step(
     return rodas4_stages(acc, t, y, h, matrix, dfdt)
 
 
+#: Default controller coefficients of :class:`StepControl`: the integral controller. The PI
+#: pairs diffrax's PIDController suggests for mildly stiff problems ((0.4, 0.3), (0.3, 0.3),
+#: (0.2, 0.4); also (0.3, 0.4), (0.2, 0.3)) cut the rejected share of the default reach's first
+#: 0.25 s from 30 % to 17-20 % but took 26-34 % more accepted steps, 11-14 % more attempts in
+#: all (4,107-4,215 against 3,701; issue 19). Over the whole reach the step count varies by
+#: +-40 % between rtol 0.9e-6 and 1e-6 (the sensitive whip, issue 22), with no PI gain beyond it.
+DEFAULT_PCOEFF = 0.0
+DEFAULT_ICOEFF = 1.0
+
+
 def _f64(x) -> Array:
     return jnp.asarray(x, dtype=jnp.float64)
 
@@ -324,6 +361,15 @@ class StepControl(eqx.Module):
     """Adaptive step-size settings (MODEL.md 8 [REC]: rtol 1e-6, atol 1e-9 m and 1e-7 m/s).
 
     ``atol`` is a per-component vector (same shape as the state) or a scalar.
+    ``h_max`` (s) is the step ceiling. The step size follows a PI controller
+    (Soederlind 2002; Hairer & Wanner IV.2): after an accepted step with scaled
+    error e_n, preceded by the accepted step with error e_(n-1),
+
+        h_new = h clip(safety e_n^(-(pcoeff + icoeff)/4) e_(n-1)^(pcoeff/4), fac_min, fac_max)
+
+    and after a rejected step h_new = h clip(safety e_n^(-1/4), fac_min, 1).
+    ``pcoeff = 0, icoeff = 1`` (the default, see :data:`DEFAULT_PCOEFF`) is the
+    classical integral controller.
     """
 
     # float64 array leaves (not Python floats, which jit would treat as constants): another
@@ -336,6 +382,8 @@ class StepControl(eqx.Module):
     safety: Array = eqx.field(converter=_f64, default=0.9)
     fac_min: Array = eqx.field(converter=_f64, default=0.2)
     fac_max: Array = eqx.field(converter=_f64, default=5.0)
+    pcoeff: Array = eqx.field(converter=_f64, default=DEFAULT_PCOEFF)
+    icoeff: Array = eqx.field(converter=_f64, default=DEFAULT_ICOEFF)
     max_steps: int = eqx.field(static=True, default=200_000)
 
 
@@ -353,6 +401,9 @@ STATUS_OK = 0
 STATUS_STEP_UNDERFLOW = 1
 STATUS_MAX_STEPS = 2
 STATUS_NONFINITE = 3
+
+
+ERROR_FLOOR = 1e-10  # scaled errors below this count as this (bounds the step growth factor)
 
 
 def _error_norm(err, y, y_new, ctrl: StepControl):
@@ -378,27 +429,26 @@ def integrate_adaptive(
     """
 
     def to_target(carry, t1):
-        t, y, h, n_acc, n_rej, status, worst, rej = carry
-
         def cond(c):
-            t, y, h, n_acc, n_rej, status, worst, rej = c
+            t, status = c[0], c[5]
             return (t < t1) & (status == STATUS_OK)
 
         def body(c):
-            t, y, h, n_acc, n_rej, status, worst, rej = c
+            t, y, h, n_acc, n_rej, status, worst, rej, e_prev = c
             h_try = jnp.minimum(h, t1 - t)
             y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)
-            fac = jnp.where(
-                finite,
-                jnp.clip(ctrl.safety * jnp.maximum(enorm, 1e-10) ** (-1.0 / ORDER),
-                         ctrl.fac_min, ctrl.fac_max),
-                ctrl.fac_min,
-            )
-            # no step growth right after a rejection (Hairer & Wanner IV.8): fewer repeated rejections
-            fac = jnp.where(rej, jnp.minimum(fac, 1.0), fac)
+            e_now = jnp.maximum(enorm, ERROR_FLOOR)
+            pi = e_now ** (-(ctrl.pcoeff + ctrl.icoeff) / ORDER) * e_prev ** (ctrl.pcoeff / ORDER)
+            fac = jnp.where(accept, pi, e_now ** (-1.0 / ORDER))
+            fac = jnp.where(finite, jnp.clip(ctrl.safety * fac, ctrl.fac_min, ctrl.fac_max),
+                            ctrl.fac_min)
+            # no step growth on or right after a rejection (Hairer & Wanner IV.8): fewer repeated
+            # rejections
+            fac = jnp.where(rej | ~accept, jnp.minimum(fac, 1.0), fac)
+            e_prev = jnp.where(accept, e_now, e_prev)
             h_next = jnp.minimum(h_try * fac, ctrl.h_max)
             # After landing on a target with a truncated step, keep the larger proposal.
             h_next = jnp.where(accept & (h_try < h), jnp.maximum(h_next, h), h_next)
@@ -409,9 +459,10 @@ def integrate_adaptive(
             worst_new = jnp.argmax(jnp.where(jnp.isfinite(ratio), jnp.abs(ratio), jnp.inf))
             status = jnp.where(h_next < ctrl.h_min, STATUS_STEP_UNDERFLOW, status)
             status = jnp.where(n_acc + n_rej >= ctrl.max_steps, STATUS_MAX_STEPS, status)
-            return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype), ~accept)
+            return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype),
+                    ~accept, e_prev)
 
-        carry = jax.lax.while_loop(cond, body, (t, y, h, n_acc, n_rej, status, worst, rej))
+        carry = jax.lax.while_loop(cond, body, carry)
         return carry, carry[1]
 
     zero = jnp.zeros((), dtype=jnp.int64)
@@ -424,9 +475,10 @@ def integrate_adaptive(
         zero,
         zero,
         jnp.zeros((), dtype=bool),
+        jnp.ones((), dtype=y0.dtype),  # the error of the step before the first: neutral
     )
     carry, ys = jax.lax.scan(to_target, init, t_targets)
-    t, y, h, n_acc, n_rej, status, worst, _ = carry
+    t, y, h, n_acc, n_rej, status, worst, _, _ = carry
     status = jnp.where((status == STATUS_OK) & ~jnp.all(jnp.isfinite(ys)), STATUS_NONFINITE, status)
     return ys, h, IntegrationStats(n_acc, n_rej, status, t, worst)
 
@@ -457,6 +509,13 @@ def integrate_fixed(
     return y, emax
 
 
+#: Loaded copies per group in :func:`integrate_fixed_shared`: a group's stage arrays stay in the
+#: cache (f of the N = 20 arm cost 6-12 us per copy vmapped over 16-32 copies against 21-25 us
+#: over 320 on the 2-core machine; the probe map's 320 copies per time ran 1.5x faster in
+#: groups of 16 than in one batch, issue 19).
+COPY_GROUP = 16
+
+
 def integrate_fixed_shared(
     acc_of_load: Callable,
     y0: Float[Array, " n"],
@@ -464,6 +523,7 @@ def integrate_fixed_shared(
     h: Array,
     n_steps: int,
     jac_fn=None,
+    group: int = COPY_GROUP,
 ) -> tuple[Float[Array, " n"], Float[Array, "B n"]]:
     """Autonomous fixed-step Rodas4 of a reference copy and B loaded copies sharing its Jacobian.
 
@@ -477,10 +537,17 @@ def integrate_fixed_shared(
     O(perturbation); it saves B Jacobians and factorisations per step. The
     exact per-copy alternative is ``vmap`` of :func:`integrate_fixed`.
     ``jac_fn`` is the reference's Jacobian (see :func:`rosenbrock_matrix`).
-    Returns (reference final state, copies' final states).
+    The copies run ``vmap``-ed in groups of ``group`` (the last group padded
+    with repeats of the last load), one group after another (see
+    :data:`COPY_GROUP`). Returns (reference final state, copies' final states).
     """
     acc_ref = acc_of_load(None)
     zero_dfdt = jnp.zeros_like(y0)
+    batch = jax.tree_util.tree_leaves(loads)[0].shape[0]
+    group = max(1, min(group, batch))
+    n_groups = -(-batch // group)
+    pick = np.minimum(np.arange(n_groups * group), batch - 1).reshape(n_groups, group)
+    grouped_loads = jax.tree_util.tree_map(lambda a: a[pick], loads)
 
     def body(carry, _):
         y_ref, ys = carry
@@ -490,9 +557,11 @@ def integrate_fixed_shared(
         def copy(y, load):
             return rodas4_stages(acc_of_load(load), 0.0, y, h, matrix, zero_dfdt)[0]
 
-        return (y_ref_new, jax.vmap(copy)(ys, loads)), None
+        def one_group(args):
+            return jax.vmap(copy)(*args)
 
-    batch = jax.tree_util.tree_leaves(loads)[0].shape[0]
-    ys0 = jnp.broadcast_to(y0, (batch,) + y0.shape)
+        return (y_ref_new, jax.lax.map(one_group, (ys, grouped_loads))), None
+
+    ys0 = jnp.broadcast_to(y0, (n_groups, group) + y0.shape)
     (y_ref, ys), _ = jax.lax.scan(body, (y0, ys0), None, length=n_steps)
-    return y_ref, ys
+    return y_ref, ys.reshape((n_groups * group,) + y0.shape)[:batch]

@@ -39,6 +39,7 @@ from octoarm.sim.integrators import (
     STATUS_STEP_UNDERFLOW,
     StepControl,
     integrate_adaptive,
+    one_lapack_thread,
 )
 from octoarm.sim.schedules import ActivationSchedule, as_schedule, check_activations
 
@@ -143,6 +144,15 @@ def diagnostics(params: ArmParams, external, activations, positions, velocities)
     return jax.vmap(one)(activations, positions, velocities)
 
 
+@eqx.filter_jit
+def _activations(schedule: ActivationSchedule, times):
+    """The schedule at every output time, (T, 3N+1): compiled once per schedule type and length.
+
+    (A fresh ``jax.jit`` of the schedule compiled it again on every ``simulate`` call.)
+    """
+    return jax.vmap(schedule)(times)
+
+
 def _failure(status: int, t_fail: float, worst: int, params: ArmParams) -> SimulationUnstable:
     per_half = params.rest_positions.size
     boundary = (worst % per_half) // 4
@@ -190,7 +200,7 @@ def simulate(
     y0 = np.asarray(state0.flat())
     if not np.all(np.isfinite(y0)):
         raise ValueError("initial state contains non-finite values")
-    acts = np.asarray(jax.jit(jax.vmap(schedule))(jnp.asarray(times)))
+    acts = np.asarray(_activations(schedule, jnp.asarray(times)))
     check_activations(acts, params.n_segments, "schedule output")
     control = control if control is not None else default_control(params)
     kernel_schedule = schedule.kernel_form()  # the wave and constant schedules share one compilation
@@ -212,21 +222,23 @@ def simulate(
         bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]",
     )
     try:
-        for c in range(n_chunks):
-            block = targets[c * chunk : (c + 1) * chunk]
-            padded = np.concatenate([block, np.full(chunk - block.size, block[-1])])
-            out, h, stats = advance(params, kernel_schedule, external, t, y, jnp.asarray(padded), h,
-                                    control)
-            status = int(stats.status)
-            if status != STATUS_OK:
-                raise _failure(status, float(stats.fail_time), int(stats.worst_component), params)
-            out = np.asarray(out)[: block.size]
-            ys.append(out)
-            y = jnp.asarray(out[-1])
-            bar.update(float(block[-1] - t))
-            t = block[-1]
-            n_acc += int(stats.n_accepted)
-            n_rej += int(stats.n_rejected)
+        with one_lapack_thread():  # see one_lapack_thread: N >= 24 would split the LU
+            for c in range(n_chunks):
+                block = targets[c * chunk : (c + 1) * chunk]
+                padded = np.concatenate([block, np.full(chunk - block.size, block[-1])])
+                out, h, stats = advance(params, kernel_schedule, external, t, y,
+                                        jnp.asarray(padded), h, control)
+                status = int(stats.status)
+                if status != STATUS_OK:
+                    raise _failure(status, float(stats.fail_time), int(stats.worst_component),
+                                   params)
+                out = np.asarray(out)[: block.size]
+                ys.append(out)
+                y = jnp.asarray(out[-1])
+                bar.update(float(block[-1] - t))
+                t = block[-1]
+                n_acc += int(stats.n_accepted)
+                n_rej += int(stats.n_rejected)
     finally:
         bar.close()
     saved = ArmState.from_flat(np.concatenate(ys, axis=0), params.rest_positions.shape)  # NumPy
