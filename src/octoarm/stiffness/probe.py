@@ -28,6 +28,7 @@ import numpy as np
 from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
+from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
 from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
 from octoarm.stiffness.interface import ProbeableModel
@@ -165,7 +166,10 @@ def probe(
     time axis T (e.g. ``ArmState`` of a trajectory at the probe times and the
     activations u(t0)); ``sites`` an integer array (S,) of site indices.
     Each compiled call runs a chunk of times with all S x D pushed copies
-    of each (``settings.chunk_size`` copies per call, at least one time).
+    of each (``settings.chunk_size`` copies per call, at least one time); a
+    call with fewer times than a chunk runs the next power of two of times
+    at or above their number instead of a whole chunk, so a single time costs
+    one time's runs (and at most log2 of the chunk's times compilations).
     """
     sites_np = check_sites(model, sites)
     n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
@@ -174,8 +178,10 @@ def probe(
     dur = jnp.asarray(settings.duration_s, dtype=jnp.float64)
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
+    t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
     outs = []
-    with tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar:
+    with (tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
+          one_lapack_thread()):
         for start in range(0, n_t, t_chunk):
             idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
             res = _probe_times(
