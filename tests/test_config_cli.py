@@ -295,7 +295,8 @@ def test_simulate_writes_a_complete_dataset(tiny_run):
         assert list(ds["component"].values) == ["x", "y"]
         assert ds["positions"].dims == ("time", "boundary", "side", "component")
         for name, variable in ds.variables.items():
-            assert "units" in variable.attrs, name
+            # every variable has units, except CF flag variables (flag_values, no unit)
+            assert "units" in variable.attrs or "flag_values" in variable.attrs, name
         assert ds["force_gravity"].attrs["units"] == "N"
         assert ds["P_total"].attrs["units"] == "Pa"
         for key in ("n_accepted_steps", "n_rejected_steps", "wall_time_s", "max_area_error"):
