@@ -310,15 +310,17 @@ def declared_fill(variable: xr.Variable) -> Any:
 
 
 def _declares_nan(variable: xr.Variable) -> bool:
-    fill = declared_fill(variable)
-    return fill is not None and bool(np.isnan(np.asarray(fill, dtype=np.float64)))
+    """Whether NaN stands for a declared missing value: a NaN ``_FillValue``, or any fill value of
+    a variable read back from the file (xarray decodes an integer fill to NaN and keeps the fill
+    in the encoding, where writing it again restores it)."""
+    return declared_fill(variable) is not None
 
 
 def check_finite(ds: xr.Dataset, allow_nonfinite: Iterable[str] = ()) -> None:
     """Raise if any floating (or complex) variable of ``ds`` holds NaN or inf.
 
-    A variable that declares NaN as its missing value (``_FillValue`` NaN,
-    in its attributes or its encoding) may hold NaN, but not inf.
+    A variable that declares a missing value (``_FillValue``, in its
+    attributes or its encoding) may hold NaN, but not inf.
 
     Args:
         ds: the dataset; data variables and coordinates are checked.
