@@ -57,7 +57,7 @@ def test_linear_limit_recovers_closed_form_springs():
 
 def test_linear_limit_rejects_bad_interval(arm):
     params, states, acts = arm
-    with pytest.raises(ValueError, match="duration_s.*-1"):
+    with pytest.raises(ValueError, match="interval_s.*-1"):
         linear_response_stiffness(OctopusArmModel(params), states, acts, [0], -1.0)
 
 
