@@ -380,6 +380,8 @@ def _synthetic_reaching(path):
         {
             "positions": (("time", "boundary", "side", "component"),
                           np.stack([np.asarray(params.rest_positions), pos]), {"units": "m"}),
+            "velocities": (("time", "boundary", "side", "component"),
+                           np.zeros((2, *np.shape(pos))), {"units": "m/s"}),
             "activations": (("time", "muscle"), np.stack([np.zeros_like(act), act]), {"units": "1"}),
             "tangential_stiffness": (("time", "site"), 10 * sim, {"units": "N/m"}),
             "tangential_stiffness_alt": (("time", "site"), sim, {"units": "N/m"}),

@@ -415,6 +415,15 @@ def prepare_dataset(ds: xr.Dataset, config: Mapping[str, Any] | None = None) -> 
     return out
 
 
+def _local_locks():
+    """A context in which xarray takes local locks, not Dask-distributed ones (no-op without dask)."""
+    try:
+        import dask
+    except ImportError:  # pragma: no cover - dask is a dependency
+        return contextlib.nullcontext()
+    return dask.config.set(scheduler="synchronous")
+
+
 def write_dataset(
     ds: xr.Dataset,
     path: str | os.PathLike[str],
@@ -453,10 +462,14 @@ def write_dataset(
     prepared = prepare_dataset(ds, config)
     # Encoded in memory, then written with plain file I/O: a full disk is then a clean OSError,
     # not an HDF5 file left half-open (whose later garbage collection can crash the interpreter).
-    # the checksum of the values as a reader decodes them (declared fill values become NaN)
-    decoded = xr.load_dataset(io.BytesIO(prepared.to_netcdf(engine="h5netcdf")), engine="h5netcdf")
-    prepared.attrs[CHECKSUM_ATTR] = data_checksum(decoded)
-    encoded = prepared.to_netcdf(engine="h5netcdf")
+    # In memory, xarray must not take a Dask-distributed lock named after a BytesIO (inside a
+    # sweep's worker it would): the synchronous scheduler gives it a plain threading lock.
+    with _local_locks():
+        # the checksum of the values as a reader decodes them (declared fill values become NaN)
+        decoded = xr.load_dataset(io.BytesIO(prepared.to_netcdf(engine="h5netcdf")),
+                                  engine="h5netcdf")
+        prepared.attrs[CHECKSUM_ATTR] = data_checksum(decoded)
+        encoded = prepared.to_netcdf(engine="h5netcdf")
     with atomic_path(path) as tmp:
         tmp.write_bytes(encoded)
     return path
