@@ -9,29 +9,9 @@ import xarray as xr
 from octoarm.cli import main
 from octoarm.experiments.registry import get_study
 from octoarm.io.config import load_config
+from tiny import TINY_REACH_TOML as TINY
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-TINY = """
-[arm]
-shape = "tapered"
-n_segments = 3
-length_m = 0.036
-width_base_m = 0.012
-width_tip_m = 0.008
-[initial]
-posture = "bent"
-straight_length_m = 0.012
-radius_m = 0.02
-bend_angle_deg = 30.0
-[activation]
-kind = "wave"
-travel_time_s = 0.2
-[simulation]
-duration_s = 0.3
-output_dt_s = 0.1
-"""
-
 
 def test_default_reaching_config_is_configs_reaching_toml():
     # the packaged file is the study's default (configs/ is a link to the package data)

@@ -24,6 +24,7 @@ from octoarm.model.posture import ArmState
 from octoarm.stiffness.interface import OctopusArmModel
 from octoarm.stiffness.probe import ProbeSettings, measure_stiffness, probe_runs
 from octoarm.stiffness.sweep import percent_change, probe_sweep
+from tiny import TINY_REACH_TOML as TINY
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "spring_mass.py"
@@ -67,27 +68,6 @@ def _load_example():
 @pytest.fixture(scope="module")
 def example():
     return _load_example()
-
-
-TINY = """
-[arm]
-shape = "tapered"
-n_segments = 3
-length_m = 0.036
-width_base_m = 0.012
-width_tip_m = 0.008
-[initial]
-posture = "bent"
-straight_length_m = 0.012
-radius_m = 0.02
-bend_angle_deg = 30.0
-[activation]
-kind = "wave"
-travel_time_s = 0.2
-[simulation]
-duration_s = 0.3
-output_dt_s = 0.1
-"""
 
 
 @pytest.fixture(scope="module")
