@@ -60,6 +60,8 @@ _API: dict[str, str] = {
     "ConstantActivation": "octoarm.sim.schedules",
     "TabulatedActivation": "octoarm.sim.schedules",
     "CallableActivation": "octoarm.sim.schedules",
+    "GrowthRates": "octoarm.sim.sensitivity",
+    "trajectory_growth": "octoarm.sim.sensitivity",
     # stiffness
     "ProbeableModel": "octoarm.stiffness.interface",
     "OctopusArmModel": "octoarm.stiffness.interface",
@@ -137,6 +139,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
         use_all_cpu_cores,
     )
     from octoarm.sim.integrators import StepControl
+    from octoarm.sim.sensitivity import GrowthRates, trajectory_growth
     from octoarm.sim.schedules import (
         CallableActivation,
         ConstantActivation,
