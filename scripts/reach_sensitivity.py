@@ -63,15 +63,16 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     ga = trajectory_growth(params, a)
-    gb = trajectory_growth(params, b)
-    report["growth_wall_s"] = (time.perf_counter() - t0) / 2
+    report["growth_wall_s"] = time.perf_counter() - t0
+    mid = lambda x: 0.5 * (np.asarray(x)[1:] + np.asarray(x)[:-1])  # noqa: E731
+    along_b = tangent_propagators(params, mid(b.positions), mid(b.velocities),
+                                  mid(b.activations), np.diff(times))
+    gb = trajectory_growth(params, b, propagators=along_b)
 
     # the tangent model's prediction of the twin difference, in the weighted norm
     n = kick.size
     w = np.concatenate([np.full(n, POSITION_ATOL_M), np.full(n, VELOCITY_ATOL_M_S)])
-    mid = lambda x: 0.5 * (np.asarray(x)[1:] + np.asarray(x)[:-1])  # noqa: E731
-    props, _, free = tangent_propagators(params, mid(b.positions), mid(b.velocities),
-                                         mid(b.activations), np.diff(times))
+    props, _, free = along_b
     d = (np.concatenate([kick.ravel(), np.zeros(n)]) / w)[free]
     predicted = [np.linalg.norm(d)]
     for m in props:
@@ -117,6 +118,12 @@ def main(argv=None) -> None:
     data = out / "data" if args.out is None else out
     img.mkdir(parents=True, exist_ok=True)
     data.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(data / ("reach_sensitivity_quick.npz" if args.quick else "reach_sensitivity.npz"),
+                        times_s=gb.times_s, local_rate_per_s=gb.local_rate_per_s,
+                        ftle_per_s=gb.ftle_per_s, leading_share=gb.leading_share,
+                        max_real_eigenvalue_per_s=gb.max_real_eigenvalue_per_s,
+                        ftle_rtol_1e6_per_s=ga.ftle_per_s, output_times_s=times,
+                        twin_actual=actual, twin_predicted=np.asarray(predicted), arc_m=arc)
     fig = growth_figure(gb, arc, twin=(times, actual, np.asarray(predicted)))
     save_figure(fig, img / ("reach_sensitivity_quick.png" if args.quick else "reach_sensitivity.png"))
     path = data / ("reach_sensitivity_quick.json" if args.quick else "reach_sensitivity.json")

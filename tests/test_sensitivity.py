@@ -90,7 +90,7 @@ def test_arm_at_rest_tends_to_its_spectral_abscissa():
     params = tapered_arm(3, length_m=0.036, width_base_m=0.012, width_tip_m=0.008, gravity=0.0)
     act = np.full(3 * 3 + 1, 0.3)
     eq = solve_equilibrium(params, act, params.rest_positions)
-    steps, dt = 400, 0.005  # 2 s
+    steps, dt = 200, 0.01  # 2 s
     pos = np.broadcast_to(np.asarray(eq.positions), (steps + 1,) + params.rest_positions.shape)
     run = SimpleNamespace(times=np.arange(steps + 1) * dt, positions=pos,
                           velocities=np.zeros_like(pos),
@@ -119,19 +119,26 @@ def test_arm_at_rest_tends_to_its_spectral_abscissa():
     assert np.all(g.leading_share[:, 0] == 0)  # the clamped base cannot move
 
 
+_RUNS = {}
+
+
 def _run(params, state0, schedule, dt, rtol=1e-10):
-    times = np.round(np.arange(0.0, 0.3 + dt / 2, dt), 12)
-    return simulate(params, state0, schedule, times,
-                    control=default_control(params, rtol=rtol), progress=False)
+    """The tiny reach sampled every ``dt`` (s); unperturbed runs are shared by the tests."""
+    key = (dt, rtol, float(np.asarray(state0.positions).sum()))
+    if key not in _RUNS:
+        times = np.round(np.arange(0.0, 0.3 + dt / 2, dt), 12)
+        _RUNS[key] = simulate(params, state0, schedule, times,
+                              control=default_control(params, rtol=rtol), progress=False)
+    return _RUNS[key]
 
 
 def test_exponents_converge_at_second_order_in_the_output_interval(tiny):
     params, state0, schedule = tiny
     final = {}
-    for dt in (0.004, 0.002, 0.001):
+    for dt in (0.001, 0.0005, 0.00025):
         final[dt] = trajectory_growth(params, _run(params, state0, schedule, dt)).ftle_per_s[-1, 0]
-    e1 = abs(final[0.004] - final[0.001])
-    e2 = abs(final[0.002] - final[0.001])
+    e1 = abs(final[0.001] - final[0.00025])
+    e2 = abs(final[0.0005] - final[0.00025])
     # Richardson: with error C dt^2, (e(4) - e(1)) / (e(2) - e(1)) = (16 - 1) / (4 - 1) = 5
     assert 3.5 < e1 / e2 < 7.0, (final, e1 / e2)
 

@@ -42,7 +42,9 @@ def growth_figure(growth, arc_positions_m, *, window_s: float = 0.02, twin=None)
         ax1b = ax1.twinx()
         ax1b.semilogy(tt, actual, color="C3", lw=0.8, label="two runs: |difference|")
         ax1b.semilogy(tt, predicted, color="C3", lw=0.8, ls="--", label="tangent model")
-        ax1b.set_ylabel("weighted difference (1)")
+        top = float(np.nanmax(actual))
+        ax1b.set_ylim(float(np.nanmin(actual)) / 10.0, top * 1e4)  # the prediction leaves the
+        ax1b.set_ylabel("weighted difference (1)")                 # axis when the runs saturate
         ax1b.legend(loc="lower right", fontsize=8)
     share = np.asarray(growth.leading_share)
     mesh = ax2.pcolormesh(t, np.asarray(arc_positions_m) * 1e3, share.T, shading="nearest",

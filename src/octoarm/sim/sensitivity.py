@@ -146,13 +146,16 @@ def tangent_propagators(params, positions, velocities, activations, dt_s, *, ext
 
 def trajectory_growth(params, trajectory, *, external=None, n_exponents: int = 4,
                       position_scale_m: float | None = None,
-                      velocity_scale_m_s: float | None = None, seed: int = 0) -> GrowthRates:
+                      velocity_scale_m_s: float | None = None, seed: int = 0,
+                      propagators=None) -> GrowthRates:
     """Growth rates of small differences along ``trajectory`` (a simulated run of ``params``).
 
     The accuracy is that of the exponential midpoint rule on the output grid (second order in
     the output interval): sample the run finely enough (about 1-2 ms for the default reach).
     ``position_scale_m``, ``velocity_scale_m_s``: the weighted norm's units (default the
     integrator's absolute tolerances). See the module docstring for the method.
+    ``propagators``: optionally, what :func:`tangent_propagators` returned for this
+    trajectory's interval midpoints with the same weights (to reuse it; it is most of the cost).
     """
     times = np.asarray(trajectory.times, dtype=np.float64)
     if times.size < 2:
@@ -167,8 +170,12 @@ def trajectory_growth(params, trajectory, *, external=None, n_exponents: int = 4
     ])
     mid = lambda a: 0.5 * (a[1:] + a[:-1])  # noqa: E731
     dt = np.diff(times)
-    props, max_real, free = tangent_propagators(
-        params, mid(pos), mid(vel), mid(act), dt, external=external, weights=weights)
+    if propagators is None:
+        propagators = tangent_propagators(params, mid(pos), mid(vel), mid(act), dt,
+                                          external=external, weights=weights)
+    props, max_real, free = propagators
+    if props.shape[0] != dt.size:
+        raise ValueError(f"propagators has {props.shape[0]} intervals, the trajectory {dt.size}")
     rates, directions = lyapunov_spectrum(props, dt, n_exponents, seed=seed)
     ftle = np.cumsum(rates * dt[:, None], axis=0) / (times[1:] - times[0])[:, None]
     # the leading direction's squared components, summed per boundary (4 nodes coordinates
