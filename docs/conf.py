@@ -32,6 +32,9 @@ autoapi_add_toctree_entry = False
 autoapi_keep_files = False
 autoapi_options = ["members", "undoc-members", "show-inheritance", "show-module-summary"]
 autoapi_python_class_content = "both"
+# "Attributes:" sections as :ivar: fields: as .. attribute:: entries they would describe
+# each attribute a second time beside the entry autoapi writes for it
+napoleon_use_ivar = True
 
 
 

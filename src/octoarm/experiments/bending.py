@@ -271,7 +271,10 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingStudyConfi
 
 
 def along_arm_variationpct(values: np.ndarray, sites: np.ndarray) -> np.ndarray:
-    """Coefficient of variation (%) over ``sites`` of ``values`` (angle, site): 100 std / |mean|."""
+    """Coefficient of variation (%) over ``sites`` of ``values`` (angle, site).
+
+    For each angle: 100 std / abs(mean) over the sites.
+    """
     v = np.asarray(values)[:, sites]
     return 100.0 * np.std(v, axis=1) / np.abs(np.mean(v, axis=1))
 
@@ -306,7 +309,7 @@ def bending_summary(ds: xr.Dataset) -> dict:
     and over all sites, at each angle. *Change from 0 to 63 deg*: the median
     over interior sites of the relative change between the steady state
     nearest 0 deg and the most bent one, for each sign of the bend.
-    *Orientation error*: the largest |major axis - tangent| (deg) over
+    *Orientation error*: the largest absolute angle between major axis and tangent (deg) over
     interior sites (and over all sites) at bends below 63 deg in magnitude.
     """
     n_s = ds.sizes["site"]

@@ -412,7 +412,7 @@ class BendingLevel(enum.Enum):
 class BendingStudyConfig(_Table):
     """``[study.bending]`` (Section IV-B); see :mod:`octoarm.experiments.bending`.
 
-    ``bend_angles_deg``: target steady bend angles (deg, increasing, |.| < 180).
+    ``bend_angles_deg``: target steady bend angles (deg, increasing, each of magnitude below 180).
     ``longitudinal_reference`` a_ref and ``transverse`` a_T: activations in (0, 1].
     ``settle_s`` (s), ``settle_output_dt_s`` (s), ``simulate_approach``: the
     simulation from the straight arm. ``verify_s`` (s), ``speed_tol_m_s``

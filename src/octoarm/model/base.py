@@ -15,7 +15,7 @@ base width. Three holonomic constraints leave one (rotational) degree of freedom
     J = d phi / d z = [[ I/2,     I/2   ],
                        [ -r^T/w,  r^T/w ]]             (3 x 4)
 
-Differentiating twice, J zdd + Jd zd = 0 with Jd zd = (0, 0, |rd|^2 / w): the
+Differentiating twice, J zdd + Jd zd = 0 with ``Jd zd = (0, 0, |rd|^2 / w)``: the
 velocity-dependent (centripetal) term. As for the areas (MODEL.md 5.5) the
 drift is stabilised by Baumgarte's form with the same gains zeta, omega::
 

@@ -49,8 +49,8 @@ def _require_clamped(params: ArmParams, what: str) -> None:
 class Equilibrium(eqx.Module):
     """A static equilibrium: positions (N+1, 2, 2) m, and how well it holds.
 
-    ``residual_force_n``: the largest |m a| over the free nodes (N) at the
-    solution. ``area_relative_error``: the largest |A - A_0| / A_0.
+    ``residual_force_n``: the largest ``|m a|`` over the free nodes (N) at the
+    solution. ``area_relative_error``: the largest ``|A - A_0| / A_0``.
     ``iterations``: Newton iterations used.
     """
 

@@ -67,33 +67,53 @@ class RefArm:
 
     N = ``n_segments``, M = 3N + 1 muscles.
 
-    Fields
-    ------
-    n_segments : int, N >= 1.
-    rest_positions : (N+1, 2, 2) m, rest node positions [boundary, side, xy].
-    node_mass : (N+1, 2) kg, point mass of every node (MODEL.md 3).
-    rest_area : (N,) m^2, shoelace area A_k0 of the rest quadrilaterals (5.1).
-    segment_volume : (N,) m^3, V_k (2; 12.18 for the square arm).
-    segment_depth : (N,) m, d_k = V_k / A_k0 (2, 12.9).
-    muscle_nodes : (M, 2, 2) int, for each muscle [[boundary, side] of node 1,
+    Fields (an RST definition list: each field, then its units and meaning):
+
+    ``n_segments``
+        int, N >= 1.
+    ``rest_positions``
+        (N+1, 2, 2) m, rest node positions [boundary, side, xy].
+    ``node_mass``
+        (N+1, 2) kg, point mass of every node (MODEL.md 3).
+    ``rest_area``
+        (N,) m^2, shoelace area A_k0 of the rest quadrilaterals (5.1).
+    ``segment_volume``
+        (N,) m^3, V_k (2; 12.18 for the square arm).
+    ``segment_depth``
+        (N,) m, d_k = V_k / A_k0 (2, 12.9).
+    ``muscle_nodes``
+        (M, 2, 2) int, for each muscle [[boundary, side] of node 1,
         [boundary, side] of node 2]; order as ``octoarm.model.layout``.
-    muscle_area : (M,) m^2, cross-sectional areas (4.4).
-    muscle_optimal_length : (M,) m, l_m = l_rest / 0.8 (4.4).
-    sigma_max : Pa, maximal isometric stress (4.2).
-    v_max_per_lm : 1/s, v_max = v_max_per_lm * l_m (4.2).
-    rho_arm, rho_sea : kg/m^3 (3, 6.1).
-    g : m/s^2 (6.1), acting along -y (1).
-    c_tan, c_per : dimensionless drag coefficients (6.2).
-    baumgarte_zeta : dimensionless, baumgarte_omega : rad/s (5.5).
-    fv_smoothing : width in v* of the C^1 smoothing of f_v's kinks; 0 gives
-        the exact piecewise form (4.3, 12.12).
-    c_visc : dimensionless optional passive muscle damping, force
+    ``muscle_area``
+        (M,) m^2, cross-sectional areas (4.4).
+    ``muscle_optimal_length``
+        (M,) m, l_m = l_rest / 0.8 (4.4).
+    ``sigma_max``
+        Pa, maximal isometric stress (4.2).
+    ``v_max_per_lm``
+        1/s, v_max = v_max_per_lm * l_m (4.2).
+    ``rho_arm``, ``rho_sea``
+        kg/m^3 (3, 6.1).
+    ``g``
+        m/s^2 (6.1), acting along -y (1).
+    ``c_tan``, ``c_per``
+        dimensionless drag coefficients (6.2).
+    ``baumgarte_zeta``, ``baumgarte_omega``
+        dimensionless and rad/s (5.5).
+    ``fv_smoothing``
+        width in v* of the C^1 smoothing of f_v's kinks; 0 gives the exact
+        piecewise form (4.3, 12.12).
+    ``c_visc``
+        dimensionless optional passive muscle damping, force
         c_visc sigma_max A v* (4.7, 12.11); 0 by default.
-    gravity, drag : switch gravity-buoyancy (6.1) and drag (6.2) on or off.
-    clamp_base : clamp both base nodes (7); False frees them (single-segment
-        tests, momentum checks).  Addition to the brief's API.
-    force_velocity : use f_v (4.3); False sets f_v = 1 so that muscles are
-        conservative (energy tests of 8).  Addition to the brief's API.
+    ``gravity``, ``drag``
+        switch gravity-buoyancy (6.1) and drag (6.2) on or off.
+    ``clamp_base``
+        clamp both base nodes (7); False frees them (single-segment tests,
+        momentum checks).  Addition to the brief's API.
+    ``force_velocity``
+        use f_v (4.3); False sets f_v = 1 so that muscles are conservative
+        (energy tests of 8).  Addition to the brief's API.
     """
 
     n_segments: int
@@ -258,9 +278,14 @@ def build_tapered_arm(
 
     Parameters
     ----------
-    n_segments : N, number of segments (equal rest length L/N).
-    length : L, m.  width_base, width_tip : w_0, w_N, m (linear taper, 12.10).
-    **kw : any other RefArm field (sigma_max, gravity, drag, clamp_base, ...).
+    n_segments
+        N, number of segments (equal rest length L/N).
+    length
+        L, m.
+    width_base, width_tip
+        w_0, w_N, m (linear taper, 12.10).
+    **kw
+        any other RefArm field (``sigma_max``, ``gravity``, ``drag``, ``clamp_base``, ...).
 
     Volumes are frustums of square pyramids, V_k = (l/3)(w_k^2 + w_k w_k+1 + w_k+1^2).
     """
@@ -314,7 +339,7 @@ def f_velocity(vstar, smoothing=0.0):
 
     v* = (dl/dt)/v_max, positive when lengthening.  Exact form: 0 for v* <= -1,
     1 + v* between, 1.8 for v* >= 0.8.  With ``smoothing`` = w > 0 each kink
-    is replaced by a parabola over a band of width w centred on it:
+    is replaced by a parabola over a band of width w centred on it::
 
         |v* + 1|   < w/2:  f_v = (v* + 1 + w/2)^2 / (2w)
         |v* - 0.8| < w/2:  f_v = 1.8 - (0.8 + w/2 - v*)^2 / (2w)
@@ -504,7 +529,7 @@ def _drag_forces(arm: RefArm, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
     vc = mean corner velocity, t_k = unit((v_k+1 - v_k) + (d_k+1 - d_k)),
     n_k = t_k rotated +90 deg, S_k = l_k(t) d_k with l_k(t) the mean current
     length of the two longitudinal sides,
-    F_k = -0.5 rho_sea S_k [C_tan (vc.t)|vc.t| t + C_per (vc.n)|vc.n| n].
+    ``F_k = -0.5 rho_sea S_k [C_tan (vc.t)|vc.t| t + C_per (vc.n)|vc.n| n]``.
     """
     n = arm.n_segments
     out = np.zeros((n + 1, 2, 2))
@@ -554,7 +579,8 @@ def forces(arm: RefArm, pos: np.ndarray, vel: np.ndarray, act, external=None) ->
     pos, vel : (N+1, 2, 2) m, m/s.  act : (3N+1,) activations in [0, 1].
     external : optional (N+1, 2, 2) nodal point forces, N.
 
-    Keys (nodal forces, N):
+    Keys (nodal forces, N)::
+
       muscle_elastic   A sigma_max (a f_a + f_p) along each muscle (f_v = 1)
       muscle_damping   A sigma_max a f_a (f_v - 1) + c_visc sigma_max A v*
       gravity          gravity + buoyancy (6.1), zero if arm.gravity is False
@@ -564,6 +590,7 @@ def forces(arm: RefArm, pos: np.ndarray, vel: np.ndarray, act, external=None) ->
       pressure_dynamic G^T p_dynamic, p_dynamic = S^-1 (gamma - G Minv f_dyn)
       pressure_baumgarte G^T p_baumgarte,
                        p_baumgarte = S^-1 (-2 zeta omega G qd - omega^2 (A - A0))
+
     with S = G Minv G^T, Minv the inverse mass with clamped base entries zero,
     f_static = muscle_elastic + gravity + external, f_dyn = muscle_damping + drag.
     Also the (N,) 2D pressures ``p_static``, ``p_dynamic``, ``p_baumgarte`` in N/m
@@ -666,7 +693,7 @@ def rhs(arm: RefArm, t: float, y: np.ndarray, act_fn, external=None) -> np.ndarr
 def energies(arm: RefArm, pos: np.ndarray, vel: np.ndarray, act) -> dict:
     """Kinetic, muscle elastic and gravitational-buoyant energies, J (MODEL.md 8, 10).
 
-    kinetic = sum m |v|^2 / 2; elastic = sum over muscles of the integral from
+    kinetic = ``sum m |v|^2 / 2``; elastic = sum over muscles of the integral from
     l = 0 to l of the static force A sigma_max (a f_a + f_p), i.e.
     A sigma_max l_m (a int_0^lambda f_a + int_0^lambda f_p); gravitational =
     sum (rho_arm - rho_sea)(m/rho_arm) g y (0 if gravity is off).  Their sum is
@@ -746,7 +773,7 @@ def project_onto_constraint(
     """Mass-weighted Newton projection of positions onto A(q) = A_0 (MODEL.md 9.1 step 3).
 
     Iterates dq = -Minv G^T (G Minv G^T)^-1 (A(q) - A_0) until
-    max_k |A_k - A_k0| / A_k0 <= tol; clamped base nodes do not move.
+    ``max_k |A_k - A_k0| / A_k0 <= tol``; clamped base nodes do not move.
     pos : (N+1, 2, 2) m.  Returns the projected (N+1, 2, 2) positions.
     Raises RuntimeError if it does not converge in ``max_iter`` steps.
     """

@@ -17,7 +17,7 @@ Stages (k_i are increments, W = I/(h gamma) - J)::
 
 The step size is adapted with the standard controller
 h_new = h min(fac_max, max(fac_min, safety err^(-1/4))) on the RMS of the
-error scaled by atol + rtol max(|y|, |y_new|).
+error scaled by ``atol + rtol max(|y|, |y_new|)``.
 
 The same step function runs in :func:`integrate_adaptive` (``simulate``) and
 :func:`integrate_fixed` (stiffness probes, where every copy of a batch must
@@ -416,11 +416,11 @@ def integrate_adaptive(
     acc: AccelerationFn,
     t0: Array,
     y0: Float[Array, " n"],
-    t_targets: Float[Array, " K"],
+    t_targets: Float[Array, " n_targets"],
     h0: Array,
     ctrl: StepControl,
     jac_fn=None,
-) -> tuple[Float[Array, "K n"], Array, IntegrationStats]:
+) -> tuple[Float[Array, "n_targets n"], Array, IntegrationStats]:
     """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
 
     Returns the states at the targets, the step size to continue with, and
@@ -495,7 +495,7 @@ def integrate_fixed(
     """``n_steps`` Rodas4 steps of size ``h`` (s); returns the final state and the max error norm.
 
     The error norm of each step is the RMS of the embedded error estimate
-    relative to atol 1e-12 + |y|, so that callers can report it.
+    relative to ``atol 1e-12 + |y|``, so that callers can report it.
     """
 
     def body(carry, _):

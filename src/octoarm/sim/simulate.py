@@ -119,7 +119,7 @@ class Trajectory(eqx.Module):
 
     @property
     def max_area_error(self) -> float:
-        """Worst |relative area error| over all segments and saved times."""
+        """Worst absolute relative area error over all segments and saved times."""
         return float(jnp.max(jnp.abs(self.area_relative_error)))
 
 

@@ -6,7 +6,7 @@ The ellipse is drawn from the symmetric part of ``K``::
 
 with eigenvalues ``lambda_major >= lambda_minor`` (the algebraically larger one
 is "major"; for a positive-definite ``K_s`` both are positive) and unit
-eigenvectors ``v_major``, ``v_minor``. Following STIFFNESS.md 3:
+eigenvectors ``v_major``, ``v_minor``. Following STIFFNESS.md 3::
 
     size                     = pi * lambda_major * lambda_minor      ("ellipse area", (N/m)^2)
     shape                    = lambda_major / lambda_minor           (1 = circle)

@@ -50,7 +50,7 @@ H = -dPhi/dq on the free coordinates, H dq = J^T F, dx = S dq,
 dF = (dF_site/dq) dq and K_rel = -dF dx^-1, not symmetrised. The derivatives
 are central finite differences of the host model with step ``step`` (in the
 units of q, default :data:`DEFAULT_FD_STEP`): truncation error
-O(step^2 |Phi'''|), round-off O(eps |Phi| / step).
+``O(step^2 |Phi'''|)``, round-off ``O(eps |Phi| / step)``.
 """
 
 from __future__ import annotations
@@ -145,6 +145,7 @@ class SerialExecutor(cf.Executor):
     """An executor that runs each call at ``submit``, in this process (the driver's default)."""
 
     def submit(self, fn, /, *args, **kwargs) -> cf.Future:
+        """Run ``fn(*args, **kwargs)`` now; return a Future holding its result or its exception."""
         future: cf.Future = cf.Future()
         try:
             future.set_result(fn(*args, **kwargs))

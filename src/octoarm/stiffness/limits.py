@@ -55,7 +55,7 @@ with Z (m x r) an orthonormal basis of the admissible displacements
 Z^T (f(q) + L) = 0. With Phi(q) the configuration-only static force of every
 coordinate (muscle elastic + gravity + static pressure, the pressure being
 the multiplier p_s(q) of MODEL.md 5.4), Z^T f = Z^T Phi, and linearising
-about a state where Z^T Phi = 0,
+about a state where Z^T Phi = 0::
 
     H u = Z^T L,   dq = Z u,   H = -Z^T (d Phi / d q) Z       (r x r, N/m)
 
@@ -262,11 +262,11 @@ class RelaxedLimit(eqx.Module):
     symmetric part <= rcond times the largest). ``stable`` (T,): H positive
     definite. ``hessian_eigenvalues`` (T, R), N/m: the spectrum of the
     symmetric part (H + H^T)/2 (ascending; that of H for a conservative
-    model). ``hessian_antisymmetric_norm`` (T,): ||(H - H^T)/2||_F / ||H||_F,
+    model). ``hessian_antisymmetric_norm`` (T,): ``||(H - H^T)/2||_F / ||H||_F``,
     zero to round-off for a conservative model. ``antisymmetric_norm``
-    (T, S, V): ||(K - K^T)/2||_F / ||K||_F of the relaxed point stiffness
+    (T, S, V): ``||(K - K^T)/2||_F / ||K||_F`` of the relaxed point stiffness
     (the fit's measure, :mod:`octoarm.stiffness.fit`).
-    ``equilibrium_residual`` (T,), N: max |Z^T Phi| over admissible
+    ``equilibrium_residual`` (T,), N: ``max |Z^T Phi|`` over admissible
     directions, zero at a static equilibrium.
     """
 
@@ -471,7 +471,7 @@ def relaxed_limit(
 
     Same arguments as :func:`instantaneous_limit`; ``rcond``: H counts as
     singular when its smallest eigenvalue is below ``rcond`` times its
-    largest |eigenvalue| (zero or negative stiffness directions). Returns
+    largest absolute eigenvalue (zero or negative stiffness directions). Returns
     :class:`RelaxedLimit` (N/m, m/N).
     """
     require_x64("relaxed_limit")

@@ -46,6 +46,7 @@ class SerialExecutor(concurrent.futures.Executor):
     """Runs each submitted call at once, in this process (for tests and debugging)."""
 
     def submit(self, fn, /, *args, **kwargs) -> concurrent.futures.Future:
+        """Run ``fn(*args, **kwargs)`` now; return a Future holding its result or its exception."""
         future: concurrent.futures.Future = concurrent.futures.Future()
         try:
             future.set_result(fn(*args, **kwargs))
