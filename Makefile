@@ -21,8 +21,9 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
-# the test extras: pytest and the simulators octoarm's adapters probe (their tests run in CI)
-EXTRAS := test,elastica,mujoco,mjx
+# the test extras: pytest, the simulators octoarm's adapters probe (their tests run in CI) and
+# the documentation site's builders (tests/test_docs_site.py builds it with warnings as errors)
+EXTRAS := test,elastica,mujoco,mjx,docs
 
 $(STAMP): pyproject.toml constraints.txt | $(PY)
 	$(PY) $(PIP_INSTALL) -e ".[$(EXTRAS)]"

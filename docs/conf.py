@@ -57,7 +57,10 @@ def _render_tutorials(app) -> None:
 
     out = HERE / "tutorials" / "_pages"
     out.mkdir(exist_ok=True)
-    for script in sorted((HERE / "tutorials").glob("*.py")):
+    scripts = sorted((HERE / "tutorials").glob("*.py"))
+    for stale in set(out.glob("*.md")) - {out / f"{s.stem}.md" for s in scripts}:
+        stale.unlink()  # the page of a tutorial since removed or renamed
+    for script in scripts:
         notebook = jupytext.read(script)
         text = jupytext.writes(notebook, fmt="md")
         target = out / f"{script.stem}.md"
