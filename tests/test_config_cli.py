@@ -7,6 +7,7 @@ shared by the tests through a module-scoped fixture.
 from __future__ import annotations
 
 import inspect
+import logging
 import tomllib
 from pathlib import Path
 
@@ -327,6 +328,25 @@ def test_simulate_keeps_a_finished_result_unless_recomputed(tiny_run, capsys):
     assert main(["simulate", str(config), "-o", str(out), "--no-progress", "--recompute"]) == EXIT_OK
     assert "wrote" in capsys.readouterr().out
     assert out.stat().st_mtime_ns != before
+
+
+def test_quiet_shows_only_warnings_and_errors(tiny_run, capsys):
+    _, config, out = tiny_run
+    # -q: neither the reuse note nor, on a recomputation, the 'simulating'/'wrote' lines
+    assert main(["-q", "simulate", str(config), "-o", str(out)]) == EXIT_OK
+    assert capsys.readouterr() == ("", "")
+    assert main(["-q", "simulate", str(config), "-o", str(out), "--recompute"]) == EXIT_OK
+    assert capsys.readouterr() == ("", "")
+    # ... while the library's warnings still come through
+    logging.getLogger("octoarm.sim").warning("a warning under -q")
+    assert capsys.readouterr().out == "a warning under -q\n"
+    logging.getLogger("octoarm.sim").info("an info line under -q")
+    assert capsys.readouterr().out == ""
+    # without -q the same command says what it did
+    assert main(["simulate", str(config), "-o", str(out)]) == EXIT_OK
+    assert "already holds" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # -q and -v contradict each other
+        main(["-q", "-v", "simulate", str(config), "-o", str(out)])
 
 
 def test_plot_arm_writes_pngs_and_a_gif(tiny_run, tmp_path: Path):

@@ -182,7 +182,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     config = cfg.to_dict()
     check_output_file(args.output)  # before a minute is computed
     if not args.recompute and reusable(args.output, config) is not None:
-        print(f"{args.output} already holds this configuration; --recompute recomputes it")
+        log.info(f"{args.output} already holds this configuration; --recompute recomputes it")
         return EXIT_OK
     params, state0, schedule, times = build_run(cfg)
     log.info("simulating %.4g s of a %d-segment arm (%d output times) into %s; Ctrl-C stops "
@@ -192,7 +192,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     ds = trajectory_to_dataset(traj, params, config,
                                front_arc_position=activation_front(schedule, times))
     write_dataset(ds, args.output, config)
-    print(
+    log.info(
         f"wrote {args.output}: {times.size} output times, {traj.n_accepted_steps} steps "
         f"({traj.n_rejected_steps} rejected), max area error {traj.max_area_error:.2e}, "
         f"{traj.wall_time_s:.1f} s"
@@ -230,7 +230,7 @@ def run_plot_arm(args: argparse.Namespace) -> int:
     written.append(animate_arm(times, positions, activation, args.output / f"{args.prefix}.gif",
                                fps=args.fps, max_frames=args.max_frames))
     for path in written:
-        print(f"wrote {path}")
+        log.info(f"wrote {path}")
     return EXIT_OK
 
 
@@ -288,8 +288,8 @@ def _study_runner(entry: StudyEntry) -> Callable[[argparse.Namespace], int]:
         )
         state = "reused" if output.reused else "wrote"
         names = ", ".join(p.name for p in output.figures.values()) or "none"
-        print(f"{output.name}: {state} {output.dataset_path}; figures {names}; "
-              f"{output.name}_summary.json")
+        log.info(f"{output.name}: {state} {output.dataset_path}; figures {names}; "
+                 f"{output.name}_summary.json")
         return EXIT_OK
 
     run.__doc__ = f"``octoarm {entry.name.replace('_', '-')}``: {entry.title}."
@@ -376,8 +376,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         client = (connect(args.scheduler, compile_cache=cache) if args.scheduler else
                   local_client(args.workers, compile_cache=cache))
         clients.append(client)
-        print(f"sweep: {len(client.scheduler_info(n_workers=-1)['workers'])} Dask workers at "
-              f"{client.scheduler.address}")
+        log.info(f"sweep: {len(client.scheduler_info(n_workers=-1)['workers'])} Dask workers "
+                 f"at {client.scheduler.address}")
         return client.get_executor()
 
     try:
@@ -390,10 +390,11 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
             close(clients[0])
     s = result.summary
-    print(f"sweep: {s['points']} points: {s['computed']} computed, {s['reused']} reused, "
-          f"{s['failed']} failed; wrote {result.dataset_path}")
+    log.info(f"sweep: {s['points']} points: {s['computed']} computed, {s['reused']} reused, "
+             f"{s['failed']} failed; wrote {result.dataset_path}")
     for message, indices in s["failures"].items():
-        print(f"  {len(indices)} failed (points {', '.join(map(str, indices))}): {message}")
+        points = ", ".join(map(str, indices))
+        log.warning(f"  {len(indices)} failed (points {points}): {message}")
     return EXIT_POINTS_FAILED if s["failed"] else EXIT_OK
 
 
@@ -435,7 +436,10 @@ def build_parser() -> argparse.ArgumentParser:
     cache_help = ("folder for JAX's persistent compilation cache, reused by later runs ('none' "
                   "disables; default: the user cache folder's octoarm/jax)")
     parser.add_argument("--compile-cache", default=None, metavar="DIR", help=cache_help)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log more (debug level)")
+    loudness = parser.add_mutually_exclusive_group()
+    loudness.add_argument("-v", "--verbose", action="store_true", help="log more (debug level)")
+    loudness.add_argument("-q", "--quiet", action="store_true",
+                          help="log only warnings and errors (no progress bars or info lines)")
     debug_help = f"show the traceback of an error (as {DEBUG_ENV}=1)"
     parser.add_argument("--debug", action="store_true", help=debug_help)
     subparsers = parser.add_subparsers(dest="command_name", required=True, metavar="COMMAND")
@@ -465,7 +469,7 @@ class _CurrentStdout(logging.StreamHandler):
         pass
 
 
-def _configure_logging(verbose: bool) -> None:
+def _configure_logging(verbose: bool, quiet: bool = False) -> None:
     """The library's log lines (``octoarm.*``), as plain lines on standard output."""
     logger = logging.getLogger("octoarm")
     if not any(isinstance(h, _CurrentStdout) for h in logger.handlers):
@@ -473,7 +477,7 @@ def _configure_logging(verbose: bool) -> None:
         handler.setFormatter(logging.Formatter("%(message)s"))
         logger.addHandler(handler)
     logger.propagate = False
-    logger.setLevel(logging.DEBUG if verbose else logging.INFO)
+    logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
 
 
 def _one_line(error: BaseException) -> str:
@@ -555,7 +559,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
-    _configure_logging(args.verbose)
+    _configure_logging(args.verbose, args.quiet)
+    if args.quiet:
+        args.no_progress = True  # -q: no progress bars either
     previous = watchdog = None
     if sys.platform != "win32" and threading.current_thread() is threading.main_thread():
         # SIGTERM stops as cleanly as Ctrl-C (only the main thread may set handlers)
