@@ -16,6 +16,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 
 project = "octoarm"
 author = "octoarm contributors"
+copyright = "octoarm contributors, MIT licence"
 root_doc = "contents"
 extensions = ["myst_parser", "autoapi.extension", "sphinx.ext.napoleon"]  # napoleon: Args: sections
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}  # autoapi writes .rst
@@ -49,6 +50,10 @@ logging.getLogger("sphinx.autoapi._mapper").addFilter(_LazyAttributeFilter())
 
 html_theme = "alabaster"
 html_title = "octoarm"
+# the docstrings' formula blocks are up to 100 columns: a page wide enough to show them whole
+html_theme_options = {"page_width": "1240px", "sidebar_width": "240px", "body_max_width": "none"}
+# an unmarked literal block (a docstring's "::" formulas) is text, not Python to colour
+highlight_language = "none"
 
 
 def _render_tutorials(app) -> None:
