@@ -7,7 +7,7 @@
 # displacements and the static force changes are fitted by least squares to
 # a 2 x 2 stiffness matrix K (N/m) per site, whose symmetric part is drawn as
 # an ellipse (Held, Yekutieli & Flash, ICRA 2012, Section III). The arm is
-# tiny and the reach short so that the page runs in well under a minute;
+# tiny and the reach short so that the page runs in about a minute;
 # `octoarm reaching` runs the paper's 20-segment arm through its 1.5 s reach.
 
 # %%
@@ -96,3 +96,9 @@ for ti, (ax, i) in enumerate(zip(axes, pick)):
     ax.set_title(f"t = {times[i] * 1e3:.0f} ms")
 fig.savefig("reach_ellipses.png")
 fig
+
+# %% [markdown]
+# The figure it saves, `reach_ellipses.png` (the tests run this page; the
+# picture here is that figure, from the same code):
+#
+# ![The arm at 20 and 60 ms with each site's stiffness ellipse](../../images/tutorial_reach_ellipses.png)
