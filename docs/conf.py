@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import pathlib
+import sys
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -47,6 +48,31 @@ class _LazyAttributeFilter(logging.Filter):
 
 
 logging.getLogger("sphinx.autoapi._mapper").addFilter(_LazyAttributeFilter())
+
+def _astroid_reads_only_octoarm() -> None:
+    """Keep autoapi's parser (astroid) from following imports out of octoarm and the stdlib.
+
+    astroid infers through every import it meets, and so parsed jax, numpy,
+    xarray and the rest from their sources: about half of the build's time. The
+    API pages are written from octoarm's own sources (and the standard library,
+    for ``abc.abstractmethod``, ``dataclasses`` and ``enum``); a name imported
+    from elsewhere is shown as written (``equinox.Module``), as it was before.
+    """
+    from astroid.exceptions import AstroidImportError
+    from astroid.manager import AstroidManager
+
+    original = AstroidManager.ast_from_module_name
+
+    def ast_from_module_name(self, modname, *args, **kwargs):
+        top = (modname or "").partition(".")[0]
+        if top and top != "octoarm" and top not in sys.stdlib_module_names:
+            raise AstroidImportError(f"{modname}: not read for octoarm's API pages (docs/conf.py)")
+        return original(self, modname, *args, **kwargs)
+
+    AstroidManager.ast_from_module_name = ast_from_module_name
+
+
+_astroid_reads_only_octoarm()
 
 html_theme = "alabaster"
 html_title = "octoarm"
