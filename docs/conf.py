@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import logging
 import pathlib
+import sys
 
 HERE = pathlib.Path(__file__).resolve().parent
 
 project = "octoarm"
 author = "octoarm contributors"
+copyright = "octoarm contributors, MIT licence"
 root_doc = "contents"
 extensions = ["myst_parser", "autoapi.extension", "sphinx.ext.napoleon"]  # napoleon: Args: sections
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}  # autoapi writes .rst
@@ -32,6 +34,9 @@ autoapi_add_toctree_entry = False
 autoapi_keep_files = False
 autoapi_options = ["members", "undoc-members", "show-inheritance", "show-module-summary"]
 autoapi_python_class_content = "both"
+# "Attributes:" sections as :ivar: fields: as .. attribute:: entries they would describe
+# each attribute a second time beside the entry autoapi writes for it
+napoleon_use_ivar = True
 
 
 
@@ -44,8 +49,37 @@ class _LazyAttributeFilter(logging.Filter):
 
 logging.getLogger("sphinx.autoapi._mapper").addFilter(_LazyAttributeFilter())
 
+def _astroid_reads_only_octoarm() -> None:
+    """Keep autoapi's parser (astroid) from following imports out of octoarm and the stdlib.
+
+    astroid infers through every import it meets, and so parsed jax, numpy,
+    xarray and the rest from their sources: about half of the build's time. The
+    API pages are written from octoarm's own sources (and the standard library,
+    for ``abc.abstractmethod``, ``dataclasses`` and ``enum``); a name imported
+    from elsewhere is shown as written (``equinox.Module``), as it was before.
+    """
+    from astroid.exceptions import AstroidImportError
+    from astroid.manager import AstroidManager
+
+    original = AstroidManager.ast_from_module_name
+
+    def ast_from_module_name(self, modname, *args, **kwargs):
+        top = (modname or "").partition(".")[0]
+        if top and top != "octoarm" and top not in sys.stdlib_module_names:
+            raise AstroidImportError(f"{modname}: not read for octoarm's API pages (docs/conf.py)")
+        return original(self, modname, *args, **kwargs)
+
+    AstroidManager.ast_from_module_name = ast_from_module_name
+
+
+_astroid_reads_only_octoarm()
+
 html_theme = "alabaster"
 html_title = "octoarm"
+# the docstrings' formula blocks are up to 100 columns: a page wide enough to show them whole
+html_theme_options = {"page_width": "1240px", "sidebar_width": "240px", "body_max_width": "none"}
+# an unmarked literal block (a docstring's "::" formulas) is text, not Python to colour
+highlight_language = "none"
 
 
 def _render_tutorials(app) -> None:
@@ -54,7 +88,10 @@ def _render_tutorials(app) -> None:
 
     out = HERE / "tutorials" / "_pages"
     out.mkdir(exist_ok=True)
-    for script in sorted((HERE / "tutorials").glob("*.py")):
+    scripts = sorted((HERE / "tutorials").glob("*.py"))
+    for stale in set(out.glob("*.md")) - {out / f"{s.stem}.md" for s in scripts}:
+        stale.unlink()  # the page of a tutorial since removed or renamed
+    for script in scripts:
         notebook = jupytext.read(script)
         text = jupytext.writes(notebook, fmt="md")
         target = out / f"{script.stem}.md"
