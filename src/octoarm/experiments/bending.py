@@ -53,7 +53,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from tqdm.auto import tqdm
 
 from octoarm.experiments.common import (
     AbstractStudy,
@@ -76,6 +75,7 @@ from octoarm.io.trajectory import segment_activation
 from octoarm.model.equilibrium import linear_stability, solve_equilibrium
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
+from octoarm.progress import ProgressBar
 from octoarm.sim.schedules import DifferentialBend
 from octoarm.sim.simulate import advance, simulate
 from octoarm.stiffness.bendpoint import segment_orientations
@@ -166,7 +166,8 @@ def steady_states(params: ArmParams, state0: ArmState, settings: BendingStudyCon
     positions = [None] * targets.size
     order_pos = [i for i in np.argsort(targets) if targets[i] >= angle_uniform]
     order_neg = [i for i in np.argsort(-targets) if targets[i] < angle_uniform]
-    bar = tqdm(total=targets.size, desc="bending: steady states", disable=not progress, delay=3.0)
+    bar = ProgressBar(total=targets.size, desc="bending: steady states", disable=not progress,
+                      delay=3.0)
     for order in (order_pos, order_neg):
         s_prev, eq_prev, slope = 0.0, eq_uniform, 600.0  # deg per unit log ratio, refined as it goes
         for i in order:

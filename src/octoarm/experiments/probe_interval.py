@@ -52,7 +52,6 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from tqdm.auto import tqdm
 
 from octoarm.experiments.common import (
     AbstractStudy,
@@ -75,6 +74,7 @@ from octoarm.model import geometry
 from octoarm.model.equilibrium import solve_equilibrium
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
+from octoarm.progress import ProgressBar
 from octoarm.sim.simulate import simulate
 from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.interface import OctopusArmModel
@@ -238,7 +238,7 @@ def probe_interval_dataset(cases: list[ProbeCase], settings: ProbeIntervalStudyC
         raise ValueError(f"every case must have the same number of segments, got {sorted(n_segments)}")
     sites = site_indices(n_segments.pop(), settings.site_fractions)
     n_steps = len(cases) * (len(settings.intervals_s) + len(settings.finite_intervals_s) + 1)
-    with tqdm(total=n_steps, unit="probe set", delay=3.0, disable=not progress) as bar:
+    with ProgressBar(total=n_steps, unit="probe set", delay=3.0, disable=not progress) as bar:
         res = [_case_results(c, settings, probe_cfg, sites, bar) for c in cases]
     variants = res[0]["variants"]
 

@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
-from tqdm.auto import tqdm
 
+from octoarm.progress import ProgressBar
 from octoarm.runtime import require_x64
 from octoarm.batching import apply_in_chunks
 from octoarm.model import geometry
@@ -216,7 +216,7 @@ def simulate(
     # strongly typed float64 from the start, so every chunk reuses one compilation
     h = jnp.asarray(control.h_initial, dtype=jnp.float64)
     n_acc = n_rej = 0
-    bar = tqdm(
+    bar = ProgressBar(
         total=float(times[-1] - times[0]),
         unit="sim-s",
         delay=3.0,

@@ -62,8 +62,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
+from octoarm.progress import ProgressBar
 from octoarm.runtime import require_x64
 from octoarm.stiffness.limits import DEFAULT_RCOND, RelaxedLimit
 from octoarm.stiffness.probe import (
@@ -240,7 +240,7 @@ def probe_host(
     dF = np.empty((n_t, n_s, n_d, 2))
     point = np.empty((n_t, n_s, 2))
     tangent = np.empty((n_t, n_s, 2))
-    with tqdm(total=n_t * n_s, unit="site", delay=3.0, disable=not progress) as bar:
+    with ProgressBar(total=n_t * n_s, unit="site", delay=3.0, disable=not progress) as bar:
         for ti in range(n_t):
             x_unp, f_unp, point[ti], tangent[ti] = _result(unpushed[ti], f"at time index {ti} (unpushed)")
             for si, s in enumerate(site_tuple):

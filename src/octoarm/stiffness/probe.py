@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
-from tqdm.auto import tqdm
 
+from octoarm.progress import ProgressBar
 from octoarm.runtime import require_x64
 from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
@@ -253,7 +253,7 @@ def probe_runs(
     t_chunk = max(1, settings.chunk_size // per_time)
     t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
     outs = []
-    with (tqdm(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
+    with (ProgressBar(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
           one_lapack_thread()):
         for start in range(0, n_t, t_chunk):
             idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)

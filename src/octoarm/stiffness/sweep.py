@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
-from tqdm.auto import tqdm
 
+from octoarm.progress import ProgressBar
 from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.interface import ProbeableModel
 from octoarm.stiffness.linear import linear_response_stiffness
@@ -149,7 +149,7 @@ def probe_sweep(
     lin_unstable = np.zeros((n_i, n_s), dtype=bool)
     tangent = point = None
     total = int(probed.sum()) + int(with_linear.sum())
-    with tqdm(total=total, unit="sweep point", disable=not progress) as bar:
+    with ProgressBar(total=total, unit="sweep point", disable=not progress) as bar:
         for i, dt in enumerate(intervals):
             known_bad = np.zeros(n_s, dtype=bool)
             for j, f in enumerate(forces):
