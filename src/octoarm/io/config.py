@@ -9,13 +9,17 @@ tables hold named overrides in the same layout (``[profile.quick.simulation]
 rtol = 1e-4``), applied by ``load_config(path, profile="quick")``.
 
 The schema is the pydantic models below. A missing simulation or probe key
-takes the default of MODEL.md (read from the model's own builders and
-:class:`~octoarm.stiffness.probe.ProbeSettings`, so they cannot drift
-apart); the studies' settings have no defaults here: the study files in
+takes the default of MODEL.md (those of the model's own builders and
+:class:`~octoarm.stiffness.probe.ProbeSettings`, written out here and checked
+against them by the tests, :func:`builder_defaults`); the studies' settings have no defaults here: the study files in
 ``configs/`` (package data, :func:`packaged_config`) are their defaults.
 Unknown sections or keys, values of the wrong type and bad values are
 :class:`ConfigError` naming the dotted key (``arm.length_m``), the value and,
 for an unknown key, the nearest valid one. Every number must be finite.
+
+The schema imports no JAX: :func:`check_schema` refuses a malformed
+configuration before JAX loads (the command line runs it first); the value
+checks of :func:`parse_config` run the model's builders, which need JAX.
 
 Keys (units in the names; MODEL.md sections in parentheses)::
 
@@ -77,35 +81,16 @@ from pydantic import (
 )
 
 from octoarm.model.layout import n_muscles
-from octoarm.model.muscle import (
-    HillMuscleLaw,
-    LinearMuscleLaw,
-    MuscleLaw,
-    PlaceholderCurves,
-    TabulatedCurves,
-)
-from octoarm.model.params import (
-    ArmParams,
-    BaseCondition,
-    DragArea,
-    DragVelocity,
-    StaticPressureLoad,
-    build_arm,
-    square_arm,
-    tapered_arm,
-)
-from octoarm.model.posture import ArmState, BentPosture, bent_state, straight_state
-from octoarm.sim.integrators import StepControl
-from octoarm.sim.schedules import (
-    ActivationSchedule,
-    ConstantActivation,
-    DifferentialBend,
-    TabulatedActivation,
-    TravellingWave,
-)
-from octoarm.sim.simulate import POSITION_ATOL_M, VELOCITY_ATOL_M_S
-from octoarm.stiffness.interface import DEFAULT_PROBE_STEPS, ForceSplit
-from octoarm.stiffness.probe import ProbeSettings
+from octoarm.model.options import BaseCondition, DragArea, DragVelocity, StaticPressureLoad
+from octoarm.stiffness.options import DEFAULT_PROBE_STEPS, ForceSplit
+
+if typing.TYPE_CHECKING:
+    from octoarm.model.muscle import MuscleLaw
+    from octoarm.model.params import ArmParams
+    from octoarm.model.posture import ArmState
+    from octoarm.sim.integrators import StepControl
+    from octoarm.sim.schedules import ActivationSchedule
+    from octoarm.stiffness.probe import ProbeSettings
 
 #: Relative slack when checking that duration_s is a whole number of output_dt_s
 #: (TOML decimals such as 1.5 / 0.005 are not exact in binary).
@@ -126,12 +111,6 @@ def _keyword_defaults(fn) -> dict[str, Any]:
             if p.default is not inspect.Parameter.empty}
 
 
-_ARM = _keyword_defaults(build_arm)
-_TAPERED = _keyword_defaults(tapered_arm)
-_WAVE = _keyword_defaults(TravellingWave.build)
-_BEND = _keyword_defaults(DifferentialBend.build)
-
-
 def _field_defaults(cls) -> dict[str, Any]:
     """The plain default values of a Module's fields (no instance: that would build arrays)."""
     import dataclasses
@@ -140,11 +119,59 @@ def _field_defaults(cls) -> dict[str, Any]:
             if f.default is not dataclasses.MISSING}
 
 
-_HILL = _field_defaults(HillMuscleLaw)
-_LINEAR = _field_defaults(LinearMuscleLaw)
-_PROBE = _field_defaults(ProbeSettings)
-_POSTURE = _field_defaults(BentPosture)
-_STEP = _field_defaults(StepControl)
+# The model's defaults (MODEL.md), written out so that this schema imports no JAX: a
+# configuration error is reported before JAX loads. builder_defaults() reads them from the
+# model's own builders, and the tests check that these equal them (they cannot drift apart).
+_ARM = {"node_mass_kg": None, "muscle_area_m2": None, "muscle_law": None,
+        "rest_over_optimal": 0.8, "rho_arm": 1042.0, "rho_sea": 1022.0, "gravity": 9.81,
+        "c_tan": 0.0256, "c_per": 1.013, "baumgarte_zeta": 1.0, "baumgarte_omega": 200.0,
+        "drag_area": DragArea.SIDE, "drag_velocity": DragVelocity.CENTROID,
+        "static_pressure_load": StaticPressureLoad.WITH_EXTERNAL, "clamp_base": True,
+        "base_condition": None, "surface_height_m": None}
+_TAPERED = {"n_segments": 20, "length_m": 0.24, "width_base_m": 0.015, "width_tip_m": 0.001}
+_WAVE = {"a_max": 1.0, "tau_s": 0.02, "t0_s": 0.0, "travel_time_s": 1.0, "gain_ventral": 1.0,
+         "gain_dorsal": 1.0, "gain_transverse": 1.0}
+_BEND = {"transverse": 0.5}
+_HILL = {"sigma_max": 80000.0, "v_max_per_lm": 10.0, "fv_smoothing": 0.02, "c_visc": 0.0,
+         "velocity_dependent": True}
+_LINEAR = {"active_modulus": 132000.0, "passive_modulus": 2000.0, "damping_coefficient": 9.0,
+           "zero_force_fraction": 0.8}
+_PROBE = {"force_n": 0.01, "interval_s": 0.002, "n_directions": 16, "chunk_size": 512}
+_POSTURE = {"straight_length_m": 0.024, "radius_m": 0.02, "bend_angle_deg": 135.0,
+            "rotation_deg": 0.0}
+_STEP = {"rtol": 1e-06, "atol": 1e-09, "h_initial": 1e-05, "h_min": 1e-12, "h_max": 0.01,
+         "safety": 0.9, "fac_min": 0.2, "fac_max": 5.0, "pcoeff": 0.0, "icoeff": 1.0,
+         "max_steps": 200000}
+POSITION_ATOL_M = 1e-9  # MODEL.md 8, as octoarm.sim.simulate.POSITION_ATOL_M
+VELOCITY_ATOL_M_S = 1e-7  # MODEL.md 8, as octoarm.sim.simulate.VELOCITY_ATOL_M_S
+
+#: Name of each table of defaults above -> the same, read from the model's builders.
+_DEFAULTS = {"_ARM": _ARM, "_TAPERED": _TAPERED, "_WAVE": _WAVE, "_BEND": _BEND, "_HILL": _HILL,
+             "_LINEAR": _LINEAR, "_PROBE": _PROBE, "_POSTURE": _POSTURE, "_STEP": _STEP}
+
+
+def builder_defaults() -> dict[str, dict[str, Any]]:
+    """The model's defaults as its builders declare them (imports JAX): what the schema's equal.
+
+    Keys as :data:`_DEFAULTS`, plus ``"_ATOL"`` (the absolute tolerances of
+    :mod:`octoarm.sim.simulate`).
+    """
+    from octoarm.model.muscle import HillMuscleLaw, LinearMuscleLaw
+    from octoarm.model.params import build_arm, tapered_arm
+    from octoarm.model.posture import BentPosture
+    from octoarm.sim import simulate
+    from octoarm.sim.integrators import StepControl
+    from octoarm.sim.schedules import DifferentialBend, TravellingWave
+    from octoarm.stiffness.probe import ProbeSettings
+
+    return {"_ARM": _keyword_defaults(build_arm), "_TAPERED": _keyword_defaults(tapered_arm),
+            "_WAVE": _keyword_defaults(TravellingWave.build),
+            "_BEND": _keyword_defaults(DifferentialBend.build),
+            "_HILL": _field_defaults(HillMuscleLaw), "_LINEAR": _field_defaults(LinearMuscleLaw),
+            "_PROBE": _field_defaults(ProbeSettings), "_POSTURE": _field_defaults(BentPosture),
+            "_STEP": _field_defaults(StepControl),
+            "_ATOL": {"position": simulate.POSITION_ATOL_M,
+                      "velocity": simulate.VELOCITY_ATOL_M_S}}
 
 # --------------------------------------------------------------------------- value types
 
@@ -792,15 +819,27 @@ def parse_config(data: Mapping[str, Any], *, profile: str | None = None) -> Conf
     :class:`ConfigError` naming the dotted key and the value for an unknown
     section or key, a value of the wrong type or a bad value.
     """
+    cfg = check_schema(data, profile=profile)
+    _check_values(cfg)
+    return cfg
+
+
+def check_schema(data: Mapping[str, Any], *, profile: str | None = None) -> Config:
+    """:func:`parse_config` without the value checks that need the model (and JAX).
+
+    Raises the same :class:`ConfigError` for an unknown section or key, a
+    value of the wrong type or out of its range; imports no JAX, so a
+    command can refuse a malformed configuration at once. The returned
+    :class:`Config` has not been through the model's builders: use
+    :func:`parse_config` for one to run.
+    """
     if not isinstance(data, Mapping):
         raise ConfigError(f"config = {_SHORT.repr(data)}: expected a table")
     data = apply_profile(data, profile)
     try:
-        cfg = Config.model_validate(data)
+        return Config.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_error_line(err.errors()[0], data)) from None
-    _check_values(cfg)
-    return cfg
 
 
 def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -888,6 +927,13 @@ def _fields(table: _Table, *skip: str) -> dict[str, Any]:
 
 def build_muscle_law(muscle: HillMuscleConfig | LinearMuscleConfig) -> MuscleLaw:
     """The :class:`~octoarm.model.muscle.MuscleLaw` of ``[muscle]``."""
+    from octoarm.model.muscle import (
+        HillMuscleLaw,
+        LinearMuscleLaw,
+        PlaceholderCurves,
+        TabulatedCurves,
+    )
+
     if isinstance(muscle, LinearMuscleConfig):
         return LinearMuscleLaw(**_fields(muscle, "law"))
     if muscle.curves == "placeholder":
@@ -901,9 +947,11 @@ def build_muscle_law(muscle: HillMuscleConfig | LinearMuscleConfig) -> MuscleLaw
 def build_params(cfg: Config) -> ArmParams:
     """The :class:`~octoarm.model.params.ArmParams` of ``[arm]``, ``[muscle]`` and the static
     force's definition of ``[probe]``."""
+    from octoarm.model.params import build_arm, square_arm, tapered_arm
+
     arm = cfg.arm
     law = build_muscle_law(cfg.muscle)
-    physics = {name: getattr(arm, name) for name in _ARM
+    physics = {name: getattr(arm, name) for name in _keyword_defaults(build_arm)
                if name not in ("muscle_law", "static_pressure_load", "clamp_base")}
     physics["static_pressure_load"] = cfg.probe.static_pressure_load
     for name in ("node_mass_kg", "muscle_area_m2"):
@@ -925,6 +973,8 @@ def build_initial_state(cfg: Config, params: ArmParams) -> ArmState:
     The bent posture is checked here, against the arm's widths, and projected
     onto the constraint; its errors are :class:`ConfigError` too.
     """
+    from octoarm.model.posture import BentPosture, bent_state, straight_state
+
     if isinstance(cfg.initial, StraightPostureConfig):
         return straight_state(params)
     posture = BentPosture(**_fields(cfg.initial, "posture"))
@@ -938,6 +988,13 @@ def build_initial_state(cfg: Config, params: ArmParams) -> ArmState:
 
 def build_schedule(cfg: Config, params: ArmParams) -> ActivationSchedule:
     """The :class:`~octoarm.sim.schedules.ActivationSchedule` of ``[activation]``."""
+    from octoarm.sim.schedules import (
+        ConstantActivation,
+        DifferentialBend,
+        TabulatedActivation,
+        TravellingWave,
+    )
+
     act = cfg.activation
     values = _fields(act, "kind")
 
@@ -964,6 +1021,8 @@ def output_times(sim: SimulationSettings) -> np.ndarray:
 def build_control(cfg: Config, params: ArmParams) -> StepControl:
     """Step control of ``[simulation]``: rtol, atol per state (positions m, velocities m/s),
     and the step ceiling ``max_step_s``."""
+    from octoarm.sim.integrators import StepControl
+
     sim = cfg.simulation
     n = params.rest_positions.size
     atol = np.concatenate([np.full(n, sim.atol_position_m), np.full(n, sim.atol_velocity_m_s)])
@@ -973,6 +1032,8 @@ def build_control(cfg: Config, params: ArmParams) -> StepControl:
 def build_probe(cfg: Config) -> ProbeSettings:
     """The :class:`~octoarm.stiffness.probe.ProbeSettings` of ``[probe]`` (force, interval,
     directions); the steps and force split go to the probed model."""
+    from octoarm.stiffness.probe import ProbeSettings
+
     p = cfg.probe
     return ProbeSettings(force_n=p.force_n, interval_s=p.interval_s, n_directions=p.n_directions)
 
@@ -1026,6 +1087,8 @@ __all__ = [
     "build_probe",
     "build_run",
     "build_schedule",
+    "builder_defaults",
+    "check_schema",
     "load_config",
     "merge",
     "nest",

@@ -28,7 +28,6 @@ and springs with a closed-form stiffness.
 from __future__ import annotations
 
 import abc
-import enum
 
 import equinox as eqx
 import jax
@@ -43,6 +42,7 @@ from octoarm.model.posture import ArmState
 from octoarm.sim.integrators import integrate_fixed, integrate_fixed_shared
 from octoarm.sim.schedules import ConstantActivation
 from octoarm.sim.simulate import arm_acceleration_fn, arm_jacobian_fn
+from octoarm.stiffness.options import DEFAULT_PROBE_STEPS, ForceSplit
 
 
 class ProbeableModel(eqx.Module):
@@ -94,22 +94,6 @@ class ProbeableModel(eqx.Module):
         ref = self.run(state, activation, self.zero_load(), duration_s)
         ends = jax.vmap(lambda load: self.run(state, activation, load, duration_s))(loads)
         return ref, ends
-
-
-#: Fixed Rodas4 steps per probe interval of :class:`OctopusArmModel` (0.125 ms at 2 ms).
-DEFAULT_PROBE_STEPS = 16
-
-
-class ForceSplit(enum.Enum):
-    """How the probe force F_ext is applied to the two nodes of a boundary (STIFFNESS.md 2.3).
-
-    ``EACH``: each of the dorsal and ventral node gets F_ext (total 2 F_ext),
-    the literal reading of the paper's "applied to both"; the default.
-    ``HALF``: each gets F_ext / 2 (total F_ext).
-    """
-
-    EACH = "each"
-    HALF = "half"
 
 
 class OctopusArmModel(ProbeableModel):
