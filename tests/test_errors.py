@@ -10,6 +10,7 @@ sent.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -115,6 +116,73 @@ def test_a_byte_order_mark_is_accepted(good, tmp_path, capsys):
     assert main(["--compile-cache", "none", "simulate", str(config), "-o",
                  str(tmp_path / "out.nc"), "--no-progress"]) == EXIT_OK
     assert "already holds" in capsys.readouterr().out
+
+
+#: Malformed configurations (file, --set, --config) each command refuses before JAX loads.
+BEFORE_JAX = {
+    "simulate: typo in the file": (["simulate", "{bad}", "-o", "{d}/o.nc"], "arm.lenght_m"),
+    "simulate: bad --set": (["simulate", "{tiny}", "-o", "{d}/o.nc", "--set",
+                             "arm.n_segments=2.5"], "arm.n_segments"),
+    "study: bad --set": (["reaching", "--quick", "-o", "{d}/r", "--set", "probe.force_n=-1"],
+                         "probe.force_n"),
+    "study: bad --probe-interval-s": (["theory", "-o", "{d}/t", "--probe-interval-s", "0"],
+                                      "probe.interval_s"),
+    "reproduce: bad --config": (["reproduce", "--quick", "-o", "{d}/q", "--config", "{bad}"],
+                                "arm.lenght_m"),
+}
+
+
+def test_a_malformed_configuration_is_refused_before_jax_loads(tmp_path):
+    # one fresh process runs every case: none may import JAX, equinox or xarray
+    (tmp_path / "tiny.toml").write_text(TINY_TOML)
+    (tmp_path / "bad.toml").write_text(TINY_TOML.replace("length_m", "lenght_m"))
+    where = {"bad": tmp_path / "bad.toml", "tiny": tmp_path / "tiny.toml", "d": tmp_path}
+    cases = [[a.format(**where) for a in args] for args, _ in BEFORE_JAX.values()]
+    code = ("import contextlib, io, json, sys\nfrom octoarm.cli import main\nout = []\n"
+            f"for args in {cases!r}:\n"
+            "    err = io.StringIO()\n"
+            "    with contextlib.redirect_stderr(err):\n"
+            "        out.append([main(args), err.getvalue()])\n"
+            "heavy = [m for m in ('jax', 'equinox', 'xarray') if m in sys.modules]\n"
+            "print(json.dumps([out, heavy]))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=_env(), timeout=120)
+    assert done.returncode == 0, done.stderr
+    import json
+
+    results, heavy = json.loads(done.stdout.strip().splitlines()[-1])
+    for (name, (_, key)), (status, err) in zip(BEFORE_JAX.items(), results):
+        assert status == EXIT_ERROR, (name, err)
+        assert len(err.strip().splitlines()) == 1 and key in err, (name, err)
+    assert heavy == []
+
+
+def test_the_schema_defaults_are_the_builders():
+    from octoarm.io.config import _DEFAULTS, POSITION_ATOL_M, VELOCITY_ATOL_M_S, builder_defaults
+
+    built = builder_defaults()
+    for name, table in _DEFAULTS.items():
+        assert table == built[name], name
+    assert built["_ATOL"] == {"position": POSITION_ATOL_M, "velocity": VELOCITY_ATOL_M_S}
+
+
+def test_the_progress_bar_draws_its_end_once(good, tmp_path, monkeypatch, capsys):
+    # a clock 10 s further at every reading: the bar's 3 s delay passes and every update is due
+    import itertools
+
+    import tqdm.std
+
+    clock = itertools.count(0.0, 10.0)
+    monkeypatch.setattr(tqdm.std, "time", lambda: float(next(clock)))
+    config = tmp_path / "t.toml"
+    config.write_text(TINY_TOML.replace("duration_s = 0.02", "duration_s = 0.03"))
+    assert main(["--compile-cache", "none", "simulate", str(config), "-o",
+                 str(tmp_path / "p.nc")]) == EXIT_OK
+    frames = [f.strip() for f in capsys.readouterr().err.replace("\n", "\r").split("\r")]
+    drawn = [f for f in frames if "sim-s" in f or " s [" in f]
+    assert drawn, "no progress bar drawn"
+    assert sum("100%" in f for f in drawn) == 1, drawn
+    assert drawn[-1].startswith("100%"), drawn
 
 
 # --------------------------------------------------------------------------- CLI misuse
@@ -358,6 +426,33 @@ def test_two_writers_at_once_leave_one_whole_result(good, tmp_path):
     assert not _stray(tmp_path)
 
 
+def test_two_processes_writing_one_result_leave_one_whole_result(good, tmp_path):
+    # two processes rewrite the same file over the same 3 s, each its own configuration
+    out = tmp_path / "same.nc"
+    start = time.time() + 8.0  # both have imported by then
+    code = ("import sys, time\nfrom octoarm.io.netcdf import write_dataset\n"
+            "from octoarm.io.results import read_result\n"
+            "ds = read_result(sys.argv[1])\nstart = float(sys.argv[4])\n"
+            "time.sleep(max(0.0, start - time.time()))\nn = 0\n"
+            "while time.time() < start + 3.0 or n == 0:\n"
+            "    write_dataset(ds, sys.argv[2], {'writer': int(sys.argv[3])})\n    n += 1\n"
+            "print(n)\n")
+    writers = [subprocess.Popen([sys.executable, "-c", code, str(good / "good.nc"), str(out),
+                                 str(k), repr(start)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=_env()) for k in (1, 2)]
+    for writer in writers:
+        printed, err = writer.communicate(timeout=120)
+        assert writer.returncode == 0, err
+        assert int(printed) >= 1
+    from octoarm.io.netcdf import read_config
+
+    ds = read_result(out)  # whole: its data checksum checked
+    np.testing.assert_array_equal(ds["positions"].values,
+                                  read_result(good / "good.nc")["positions"].values)
+    assert read_config(ds)["writer"] in (1, 2)
+    assert not _stray(tmp_path)
+
+
 def test_stale_temporaries_removed_live_ones_kept(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True).stdout.strip()
@@ -420,6 +515,71 @@ def test_interrupted_simulate_stops_cleanly(good, tmp_path, signum):
     assert not _stray(tmp_path)
 
 
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, theirs, ...), from /proc or psutil."""
+    try:
+        import psutil
+
+        return [p.pid for p in psutil.Process(pid).children(recursive=True)]
+    except ImportError:
+        parent = {}
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                parent[int(stat.parent.name)] = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        found, frontier = [], [pid]
+        while frontier:
+            kids = [c for c, p in parent.items() if p in frontier]
+            found += kids
+            frontier = kids
+        return found
+
+
+def _all_gone(pids, timeout_s: float) -> list[int]:
+    """Wait up to ``timeout_s`` for every pid to stop running; those still running (killed)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(_running(p) for p in pids):
+        time.sleep(0.2)
+    alive = [p for p in pids if _running(p)]
+    for p in alive:
+        with contextlib.suppress(OSError):
+            os.kill(p, signal.SIGKILL)
+    return alive
+
+
+def test_interrupted_reproduce_stops_its_second_process_and_names_what_finished(tmp_path):
+    # the tiny arm: start-up dominates; Ctrl-C (SIGINT to the process group) once the second
+    # process is running beside the first
+    (tmp_path / "tiny.toml").write_text("[arm]\nn_segments = 3\n")  # square and tapered arms
+    out = tmp_path / "quick"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "octoarm.cli", "--compile-cache", "none", "reproduce", "--quick",
+         "--config", str(tmp_path / "tiny.toml"), "-o", str(out), "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+        start_new_session=True)
+    children = []
+    try:
+        _wait_for_line(process, "(second process)")
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not children:
+            children = _descendants(process.pid)
+            time.sleep(0.1)
+        assert children, "no second process started"
+        time.sleep(0.5)
+        children = _descendants(process.pid)  # the resource tracker and the second process
+        signalled = time.monotonic()
+        os.killpg(process.pid, signal.SIGINT)
+        _, err = process.communicate(timeout=30)
+        took = time.monotonic() - signalled
+    finally:
+        process.kill()
+    assert process.returncode == EXIT_INTERRUPTED, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted" in err and "finished studies: none" in err and "rerun" in err, err
+    assert took < 3.0 + 10.0, took  # the watchdog's grace, then the second process's stop
+    assert not _all_gone(children, 10.0), "a child process outlived the interrupted reproduce"
+    assert not _stray(tmp_path)
+
+
 def _running(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie waiting for a reaper does not)."""
     try:
@@ -433,7 +593,15 @@ def _running(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
 
 
-def test_a_killed_main_process_leaves_no_second_process(tmp_path):
+def _command_line(pid: int) -> str:
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    return ""
+
+
+def test_a_killed_main_process_leaves_no_child_process(tmp_path):
+    # reproduce's second process and multiprocessing's resource tracker both end when the
+    # main process is killed (SIGKILL: it runs no cleanup)
     script = (
         "import os, sys, time\n"
         "from octoarm.experiments.reproduce import second_process_pool\n"
@@ -445,16 +613,14 @@ def test_a_killed_main_process_leaves_no_second_process(tmp_path):
                                     text=True, env=_env())
     try:
         worker = int(main_process.stdout.readline())
+        children = _descendants(main_process.pid)
+        assert worker in children
+        if sys.platform == "linux":
+            assert any("resource_tracker" in _command_line(c) for c in children), children
         main_process.send_signal(signal.SIGKILL)
         main_process.wait(timeout=30)
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            if not _running(worker):
-                break
-            time.sleep(0.2)
-        else:
-            os.kill(worker, signal.SIGKILL)
-            pytest.fail(f"the second process {worker} outlived the killed main process")
+        left = _all_gone(children, 10.0)
+        assert not left, f"{left} outlived the killed main process"
     finally:
         main_process.kill()
 

@@ -128,6 +128,28 @@ def test_study_runs_from_the_file_alone(folder, study):
             assert reach[section][key] == value, (section, key)
 
 
+def test_a_reused_study_keeps_its_figures(folder, capsys):
+    # run_study's promise: a reused result keeps the figures drawn from it, untouched, while
+    # every one is there; a missing one has them all drawn again
+    out = folder / "out"
+    argv = ["reaching", "--config", str(folder / "tiny.toml"), "-o", str(out), "--no-progress"]
+    if not (out / "reaching.nc").is_file():  # run alone
+        assert main(argv) == 0
+    images = sorted(p for p in out.iterdir() if p.suffix in (".png", ".gif"))
+    assert images
+    drawn = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in images}
+    capsys.readouterr()
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "reaching: reused" in printed and "figures already drawn" in printed, printed
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in images} == drawn
+    images[0].unlink()
+    assert main(argv) == 0
+    assert "figures already drawn" not in capsys.readouterr().out
+    assert all(p.is_file() for p in images)
+    assert all(p.stat().st_mtime_ns > drawn[p][1] for p in images[1:])
+
+
 def test_bending_runs_from_the_file_alone(folder):
     out = folder / "bend_out"
     assert main(["bending", "--config", str(folder / "bend.toml"), "-o", str(out),

@@ -89,24 +89,33 @@ class Interrupted(KeyboardInterrupt):
     """SIGTERM, turned into the same clean stop as Ctrl-C."""
 
 
-def _expected_errors() -> tuple[type[BaseException], ...]:
-    """Failures reported as one line on stderr rather than a traceback."""
-    from octoarm.io.config import ConfigError
-    from octoarm.runtime import Float64Required
-    from octoarm.sim.schedules import ActivationError
-    from octoarm.sim.simulate import SimulationUnstable
+def _loaded(module: str, name: str) -> type[BaseException] | None:
+    """Class ``name`` of ``module`` if that module is imported (else no error can be one)."""
+    return getattr(sys.modules.get(module), name, None)
 
-    return (ConfigError, ActivationError, SimulationUnstable, Float64Required, OSError, ValueError)
+
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    """Failures reported as one line on stderr rather than a traceback.
+
+    Imports nothing that loads JAX: a configuration refused before JAX is
+    imported is reported without importing it.
+    """
+    from octoarm.io.config import ConfigError
+
+    jax_side = (_loaded("octoarm.sim.schedules", "ActivationError"),
+                _loaded("octoarm.sim.simulate", "SimulationUnstable"),
+                _loaded("octoarm.runtime", "Float64Required"))
+    return (ConfigError, *(e for e in jax_side if e is not None), OSError, ValueError)
 
 
 def exit_code(error: BaseException) -> int:
     """The documented exit status of a failure (:data:`EXIT_CODES`); 1 for a bug."""
     from octoarm.io.errors import OutputError, describe_os_error
-    from octoarm.sim.simulate import SimulationUnstable
 
+    unstable = _loaded("octoarm.sim.simulate", "SimulationUnstable")
     if isinstance(error, KeyboardInterrupt):
         return EXIT_INTERRUPTED
-    if isinstance(error, SimulationUnstable):
+    if unstable is not None and isinstance(error, unstable):
         return EXIT_UNSTABLE
     if isinstance(error, OutputError) or (
             isinstance(error, OSError) and describe_os_error(error).startswith("the disk is full")):
@@ -397,6 +406,57 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     return EXIT_POINTS_FAILED if s["failed"] else EXIT_OK
 
 
+# --------------------------------------------------------------------------- configuration first
+
+
+def _check_config_first(args: argparse.Namespace) -> None:
+    """Refuse a malformed configuration (the file, ``--config``, ``--set``) before JAX loads.
+
+    Against the schema alone (:func:`octoarm.io.config.check_schema`), with the
+    messages the command itself would give; the value checks that need the
+    model's builders (and JAX) run with the command.
+    """
+    from octoarm.io.config import (
+        ConfigError,
+        apply_profile,
+        check_schema,
+        merge,
+        nest,
+        packaged_config,
+        read_toml,
+    )
+
+    if args.command_name == "simulate":
+        data = read_toml(args.config)
+        if not data:
+            return  # run_simulate says the file holds no configuration
+        try:
+            check_schema(data, profile=args.profile)
+        except ConfigError as err:
+            raise ConfigError(f"{args.config}: {err}") from None
+        if args.settings:
+            check_schema(merge(apply_profile(data, args.profile), nest(dict(args.settings))))
+        return
+    by_name = {e.name: e for e in ENTRIES}
+    if args.command_name == "reproduce":
+        names = args.studies or tuple(e.name for e in ENTRIES if e.in_quick or not args.quick)
+        overrides: dict[str, object] = {}
+    elif args.command_name.replace("-", "_") in by_name:
+        names = (args.command_name.replace("-", "_"),)
+        overrides = _overrides(args)
+    else:
+        return
+    user = read_toml(args.config) if args.config is not None else {}
+    where = f"{args.config}: " if args.config is not None else ""
+    for config_name in dict.fromkeys(by_name[n].config_name for n in names):
+        merged = merge(packaged_config(config_name), user)
+        try:
+            check_schema(merge(apply_profile(merged, "quick" if args.quick else None),
+                               nest(overrides)))
+        except ConfigError as err:
+            raise ConfigError(f"{where}{err}") from None
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
@@ -479,6 +539,9 @@ def _configure_logging(verbose: bool) -> None:
 def _one_line(error: BaseException) -> str:
     """The failure as one line: an OSError as 'FILE: what it means', others their message."""
     if isinstance(error, KeyboardInterrupt):
+        note = " ".join(str(error).split())  # e.g. reproduce's "finished studies: ..."
+        if note:
+            return f"interrupted; {note}; rerun the same command to resume"
         return ("interrupted; finished results are kept: rerun the same command to resume "
                 "(they are reused)")
     if isinstance(error, OSError) and error.filename and error.strerror:
@@ -490,6 +553,26 @@ def _one_line(error: BaseException) -> str:
 
 def _raise_interrupted(signum, frame):
     raise Interrupted()
+
+
+def _end_process(code: int) -> None:
+    """End this process now with status ``code``, after its exit handlers (at most 2 s).
+
+    The handlers run (multiprocessing's releases the semaphores its resource
+    tracker would otherwise report as leaked), but not Python's teardown of
+    its modules, which can crash (SIGSEGV) while XLA's threads are still
+    compiling: an interrupted command ends here.
+    """
+    import atexit
+
+    handlers = threading.Thread(target=atexit._run_exitfuncs, daemon=True,
+                                name="octoarm-exit-handlers")
+    handlers.start()
+    handlers.join(2.0)
+    with contextlib.suppress(OSError, ValueError):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code)
 
 
 #: Seconds an interrupted command has to stop by itself before the watchdog ends it.
@@ -511,6 +594,8 @@ class _InterruptWatchdog:
     def __init__(self, command_name: str):
         self.command_name = command_name
         self.done = threading.Event()
+        self._claim_lock = threading.Lock()
+        self._claimed = False
         self.read_fd, self.write_fd = os.pipe()
         os.set_blocking(self.write_fd, False)
         self.previous_fd = signal.set_wakeup_fd(self.write_fd, warn_on_full_buffer=False)
@@ -525,16 +610,24 @@ class _InterruptWatchdog:
                 return
             if {signal.SIGINT, signal.SIGTERM} & set(data):
                 break
-        if self.done.wait(INTERRUPT_GRACE_S):
+        if self.done.wait(INTERRUPT_GRACE_S) or not self.claim():
             return
-        from octoarm.io.netcdf import LIVE_TEMPORARIES
+        from octoarm.io.errors import run_forced_exit_cleanups
 
-        for tmp in list(LIVE_TEMPORARIES):
+        notes = run_forced_exit_cleanups()  # e.g. reproduce stops its second process
+        netcdf = sys.modules.get("octoarm.io.netcdf")
+        for tmp in list(getattr(netcdf, "LIVE_TEMPORARIES", ())):
             with contextlib.suppress(OSError):
                 tmp.unlink()
-        print(f"octoarm {self.command_name}: error: {_one_line(KeyboardInterrupt())}",
-              file=sys.stderr, flush=True)
-        os._exit(EXIT_INTERRUPTED)
+        print(f"octoarm {self.command_name}: error: "
+              f"{_one_line(KeyboardInterrupt('; '.join(notes)))}", file=sys.stderr, flush=True)
+        _end_process(EXIT_INTERRUPTED)
+
+    def claim(self) -> bool:
+        """Whether the caller is the first to report the end (the main thread or this one)."""
+        with self._claim_lock:
+            claimed, self._claimed = self._claimed, True
+            return not claimed
 
     def close(self) -> None:
         self.done.set()
@@ -562,6 +655,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _raise_interrupted)
         watchdog = _InterruptWatchdog(args.command_name)
     try:
+        _check_config_first(args)  # a malformed configuration is refused before JAX loads
         from octoarm.runtime import configure_process, default_compile_cache
 
         cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
@@ -571,12 +665,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         code = exit_code(error)
         if watchdog is not None:
             watchdog.done.set()  # this message, not the watchdog's
+            if not watchdog.claim():  # the watchdog is ending the process with its own
+                threading.Event().wait(INTERRUPT_GRACE_S)
+                return code
         if code == EXIT_INTERNAL:
             raise
         if debug:
             traceback.print_exception(error, file=sys.stderr)
         print(f"octoarm {args.command_name}: error: {_one_line(error)}", file=sys.stderr,
               flush=True)
+        if code == EXIT_INTERRUPTED and argv is None:  # the program, not a caller in Python
+            _end_process(code)
         return code
     finally:
         if watchdog is not None:

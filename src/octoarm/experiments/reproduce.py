@@ -41,6 +41,7 @@ from octoarm.experiments.common import (
 )
 from octoarm.experiments.registry import STUDIES, get_study
 from octoarm.io.atomic import write_text_atomic
+from octoarm.io.errors import cleanup_on_forced_exit
 from octoarm.io.results import check_output_folder, remove_stale_temporaries
 
 log = logging.getLogger(__name__)
@@ -67,6 +68,8 @@ def _worker_setup(cache_dir: str | None, parent_pid: int | None = None) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):  # blocked by second_process_pool while it started
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if parent_pid is not None:
         threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True,
                          name="octoarm-parent-watch").start()
@@ -78,16 +81,30 @@ def _worker_setup(cache_dir: str | None, parent_pid: int | None = None) -> None:
 def second_process_pool():
     """A one-process pool for studies run beside this process, with this process's JAX settings.
 
-    Spawned, not forked: this process already runs XLA's threads.
+    Spawned, not forked: this process already runs XLA's threads. Its process
+    starts here with SIGINT blocked (the mask is inherited), so a Ctrl-C sent
+    to the whole process group while it is still starting up cannot end it
+    with a traceback; its initializer then ignores SIGINT for good, and this
+    process stops it (:func:`stop_pool`). A SIGINT to this process meanwhile
+    waits, blocked, until the start returns.
     """
     import multiprocessing
+    import signal
     from concurrent.futures import ProcessPoolExecutor
 
     import jax
 
-    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_worker_setup,
                                initargs=(jax.config.jax_compilation_cache_dir, os.getpid()))
+    if not hasattr(signal, "pthread_sigmask"):
+        return pool
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pool.submit(os.getpid)  # spawns the process now, from this thread
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+    return pool
 
 
 def stop_pool(pool) -> None:
@@ -154,50 +171,65 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     second = [s for s in studies if workers == 2 and get_study(s).second_process]
     pool = second_process_pool() if second else None
     futures = {}
+    stop_lock = threading.Lock()
 
     def submit(name, reaching_path):
         log.info("[%d/%d] %s ... (second process)", number[name], total, name)
         futures[name] = pool.submit(_run_timed, name, out, config, quick, recompute, False,
                                     reaching_path)
 
-    try:
-        warm_up = None
-        reaching_study = get_study("reaching")
-        if pool is not None and "reaching" in studies and (recompute or not is_current(
-                out / reaching_study.file_name,
-                reaching_study.identity(study_config(reaching_study, config, quick=quick),
-                                        None))):
-            warm_up = pool.submit(_warm_up, config, quick)  # for the first to load
-        for name in second:  # those needing the reach wait for it
-            if not get_study(name).needs_reaching or "reaching" not in studies:
-                submit(name, None)
-        for name in studies:
-            if name in second:
-                continue
-            log.info("[%d/%d] %s ...", number[name], total, name)
-            reaching = outputs["reaching"].dataset_path if "reaching" in outputs else None
-            res, seconds = _run_timed(name, out, config, quick, recompute, progress, reaching)
-            done(name, res, seconds)
-            if name == "reaching":
-                for other in second:
-                    if other not in futures:
-                        submit(other, res.dataset_path)
-        for name in second:
-            res, seconds = futures[name].result()
-            done(name, res, seconds, " (second process)")
-        if warm_up is not None:
-            warm_up.result()  # its errors too
-    except BaseException:
-        if pool is not None:  # interrupted or failed: the second process stops now too
-            stop_pool(pool)
-            pool = None
-            remove_stale_temporaries(out)  # the second process's unfinished writes
-        finished = ", ".join(outputs) or "none"
-        log.info("stopped; finished studies (kept in %s, reused by a rerun): %s", out, finished)
-        raise
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+    def stop() -> str:
+        """Stop the second process now and remove its unfinished writes; what finished.
+
+        Safe twice and from another thread (the interrupt watchdog's, when this
+        process cannot stop by itself in time).
+        """
+        nonlocal pool
+        with stop_lock:
+            if pool is not None:
+                stop_pool(pool)
+                pool = None
+                remove_stale_temporaries(out)
+        return (f"finished studies: {', '.join(outputs) or 'none'} (kept in {out}, reused by a "
+                "rerun)")
+
+    with cleanup_on_forced_exit(stop):
+        try:
+            warm_up = None
+            reaching_study = get_study("reaching")
+            if pool is not None and "reaching" in studies and (recompute or not is_current(
+                    out / reaching_study.file_name,
+                    reaching_study.identity(study_config(reaching_study, config, quick=quick),
+                                            None))):
+                warm_up = pool.submit(_warm_up, config, quick)  # for the first to load
+            for name in second:  # those needing the reach wait for it
+                if not get_study(name).needs_reaching or "reaching" not in studies:
+                    submit(name, None)
+            for name in studies:
+                if name in second:
+                    continue
+                log.info("[%d/%d] %s ...", number[name], total, name)
+                reaching = outputs["reaching"].dataset_path if "reaching" in outputs else None
+                res, seconds = _run_timed(name, out, config, quick, recompute, progress, reaching)
+                done(name, res, seconds)
+                if name == "reaching":
+                    for other in second:
+                        if other not in futures:
+                            submit(other, res.dataset_path)
+            for name in second:
+                res, seconds = futures[name].result()
+                done(name, res, seconds, " (second process)")
+            if warm_up is not None:
+                warm_up.result()  # its errors too
+        except KeyboardInterrupt as error:  # one line, naming what finished
+            raise type(error)(stop()) from None
+        except BaseException:  # failed: the second process stops now too
+            log.info("stopped; %s", stop())
+            raise
+        finally:
+            with stop_lock:
+                if pool is not None:
+                    pool.shutdown(wait=True, cancel_futures=True)
     outputs = {name: outputs[name] for name in studies}
     report = write_report(out / "report.html", outputs, quick=quick, wall_s=wall)
     payload = {

@@ -6,8 +6,11 @@ line prints it as one line (docs/errors.md lists the exit status of each).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
@@ -45,4 +48,46 @@ def output_error(path: str | os.PathLike[str], error: OSError) -> OutputError:
     return out
 
 
-__all__ = ["OutputError", "ResultError", "describe_os_error", "output_error"]
+#: Cleanups to run if an interrupted command is ended before it could stop by itself.
+_FORCED_EXIT_CLEANUPS: list[Callable[[], str | None]] = []
+_FORCED_EXIT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def cleanup_on_forced_exit(cleanup: Callable[[], str | None]) -> Iterator[None]:
+    """Register ``cleanup`` while the block runs, for :func:`run_forced_exit_cleanups`.
+
+    The command line's interrupt watchdog ends a process that does not stop
+    within a few seconds of SIGINT/SIGTERM (it may be inside a compiled
+    call); it first runs these, from its own thread, so that what the
+    interrupted code would have done in its ``except`` (stop a worker
+    process, remove its unfinished files) is done anyway. ``cleanup`` must
+    be safe to call twice and from another thread; it may return a note for
+    the one-line message (e.g. which studies finished).
+    """
+    with _FORCED_EXIT_LOCK:
+        _FORCED_EXIT_CLEANUPS.append(cleanup)
+    try:
+        yield
+    finally:
+        with _FORCED_EXIT_LOCK:
+            _FORCED_EXIT_CLEANUPS.remove(cleanup)
+
+
+def run_forced_exit_cleanups() -> list[str]:
+    """Run every registered cleanup (newest first); their notes. A failing one is skipped."""
+    with _FORCED_EXIT_LOCK:
+        cleanups = list(reversed(_FORCED_EXIT_CLEANUPS))
+    notes = []
+    for cleanup in cleanups:
+        try:
+            note = cleanup()
+        except Exception:  # noqa: BLE001 - the process is ending; the others still run
+            continue
+        if note:
+            notes.append(note)
+    return notes
+
+
+__all__ = ["OutputError", "ResultError", "cleanup_on_forced_exit", "describe_os_error",
+           "output_error", "run_forced_exit_cleanups"]
