@@ -580,6 +580,21 @@ def test_interrupted_reproduce_stops_its_second_process_and_names_what_finished(
     assert not _stray(tmp_path)
 
 
+def test_forced_exit_cleanups_run_while_registered_and_failures_are_skipped():
+    from octoarm.io.errors import cleanup_on_forced_exit, run_forced_exit_cleanups
+
+    calls = []
+
+    def broken():
+        raise RuntimeError("broken")
+
+    with cleanup_on_forced_exit(lambda: calls.append("outer") or "outer note"):
+        with cleanup_on_forced_exit(broken), cleanup_on_forced_exit(lambda: calls.append("inner")):
+            assert run_forced_exit_cleanups() == ["outer note"]  # newest first, broken skipped
+        assert calls == ["inner", "outer"]
+    assert run_forced_exit_cleanups() == [] and calls == ["inner", "outer"]
+
+
 def _running(pid: int) -> bool:
     """Whether ``pid`` runs (a zombie waiting for a reaper does not)."""
     try:
