@@ -166,6 +166,22 @@ class MechanicalModel(eqx.Module):
         """Holonomic constraint residuals c(q) (zero on the manifold); default none."""
         return jnp.zeros((0,), dtype=q.dtype)
 
+    def loaded_static_force(self, state, activation, load) -> Float[Array, " n"]:
+        """Static force on every coordinate (N) under ``load``, including the constraint
+        forces' instant answer to the load (the arm's ``WITH_EXTERNAL`` static force), not
+        the load itself. Default: :meth:`static_force_field` (no constraint answers a load)."""
+        del load
+        return self.static_force_field(state, activation)
+
+    def velocity_force_field(self, state, activation) -> Float[Array, " n"]:
+        """The velocity-dependent physical forces on every coordinate (N) at ``state``: muscle
+        damping, drag, the constraint's dynamic part; not numerical drift corrections. The
+        damping of :mod:`octoarm.stiffness.impedance` differentiates it. No default."""
+        raise NotImplementedError(
+            f"{type(self).__name__} does not define velocity_force_field (its damping forces): "
+            "implement it to measure damping"
+        )
+
 
 class ArmMechanics(MechanicalModel):
     """The arm of MODEL.md as a :class:`MechanicalModel` (positions (N+1, 2, 2) flattened).
@@ -202,6 +218,20 @@ class ArmMechanics(MechanicalModel):
         if self.params.clamp_base:
             free[0] = False
         return free.ravel()
+
+    def loaded_static_force(self, state: ArmState, activation, load):
+        pos = state.positions
+        fb = force_breakdown(self.params, pos, jnp.zeros_like(pos), activation, load)
+        return fb.static(True).ravel()
+
+    def velocity_force_field(self, state: ArmState, activation):
+        """Muscle damping + drag + dynamic pressure (and a pinned base's dynamic reaction);
+        the Baumgarte drift correction is numerical and left out."""
+        fb = force_breakdown(self.params, state.positions, state.velocities, activation)
+        f = fb.muscle_damping + fb.drag + fb.pressure_dynamic
+        if fb.base is not None:
+            f = f + fb.base.dynamic
+        return f.ravel()
 
     def constraints(self, q):
         pos = q.reshape(self.params.rest_positions.shape)
