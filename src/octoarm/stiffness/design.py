@@ -200,7 +200,7 @@ def _pack_targets(targets):
 
 def _site_impedances(mech, pos, act, pairs):
     state = ArmState(pos, jnp.zeros_like(pos))
-    return jax.vmap(lambda pr: jnp.linalg.inv(relaxed_site_compliance(mech, state, act, pr)))(pairs)
+    return jnp.linalg.inv(relaxed_site_compliance(mech, state, act, pairs))
 
 
 def _residual(mech, pos, act, pairs, k3, k2, kr, w, effort):

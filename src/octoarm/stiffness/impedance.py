@@ -150,9 +150,10 @@ def _check_nodal(model: ProbeableModel, mech: MechanicalModel, state) -> None:
                          f"{int(np.size(model.zero_load()))}")
 
 
-def relaxed_site_compliance(mech: MechanicalModel, state, activation, pair) -> Float[Array, "3 3"]:
-    """The relaxed 3x3 compliance (m/N, rad/(N m), ...) of the site ``pair`` by the KKT system
-    of the module docstring. Differentiable in the state and the activation."""
+def relaxed_site_compliance(mech: MechanicalModel, state, activation, pairs) -> Float[Array, "S 3 3"]:
+    """The relaxed 3x3 compliances (m/N, rad/(N m), ...) of the sites with node pairs ``pairs``
+    (S, 2), by one KKT system of the module docstring with a right-hand side per site.
+    Differentiable in the state and the activation."""
     free = np.flatnonzero(mech.free_coordinates())
     q0 = mech.configuration(state)
 
@@ -165,13 +166,14 @@ def relaxed_site_compliance(mech: MechanicalModel, state, activation, pair) -> F
     q_free0 = q0[free]
     a = -jax.jacfwd(phi)(q_free0)
     g = jax.jacfwd(lambda qf: mech.constraints(full(qf)))(q_free0)
-    j, _ = _site_maps(q0, pair)
-    j_free = j[:, free]
+    j_free = jax.vmap(lambda pr: _site_maps(q0, pr)[0][:, free])(pairs)  # (S, 3, m)
     m, c = a.shape[0], g.shape[0]
+    n_s = j_free.shape[0]
     kkt = jnp.block([[a, g.T], [g, jnp.zeros((c, c), dtype=a.dtype)]])
-    rhs = jnp.concatenate([j_free.T, jnp.zeros((c, 3), dtype=a.dtype)])
-    dq = jnp.linalg.solve(kkt, rhs)[:m]
-    return j_free @ dq
+    cols = jnp.transpose(j_free, (2, 0, 1)).reshape(m, n_s * 3)  # column (s, i): J_s[i]^T
+    rhs = jnp.concatenate([cols, jnp.zeros((c, n_s * 3), dtype=a.dtype)])
+    dq = jnp.linalg.solve(kkt, rhs)[:m].reshape(m, n_s, 3)
+    return jnp.einsum("sim,msj->sij", j_free, dq)
 
 
 def schur_translational(k: Float[Array, "... 3 3"]) -> Float[Array, "... 2 2"]:
@@ -223,8 +225,9 @@ def _impedance_one(model, mech, state, activation, pairs, rcond):
     singular = lam[0] <= rcond * jnp.max(jnp.abs(lam))
     q0 = mech.configuration(state)
 
-    def per_site(pair):
-        comp = relaxed_site_compliance(mech, state, activation, pair)
+    comps = relaxed_site_compliance(mech, state, activation, pairs)
+
+    def per_site(pair, comp):
         k = jnp.linalg.inv(comp)
         j, lift = _site_maps(q0, pair)
 
@@ -243,7 +246,7 @@ def _impedance_one(model, mech, state, activation, pairs, rcond):
         inertia = jnp.linalg.inv(j @ a_cols)
         return k, comp, b, inertia
 
-    k, comp, b, inertia = jax.vmap(per_site)(pairs)
+    k, comp, b, inertia = jax.vmap(per_site)(pairs, comps)
     nan = jnp.full_like(k, jnp.nan)
     k = jnp.where(singular, nan, k)
     comp = jnp.where(singular, nan, comp)
