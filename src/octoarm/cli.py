@@ -397,6 +397,31 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     return EXIT_POINTS_FAILED if s["failed"] else EXIT_OK
 
 
+# --------------------------------------------------------------------------- design
+
+
+def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("target", type=Path, help="design target file (TOML), e.g. "
+                        "configs/design-stiffen.toml")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder: design.nc, design_summary.json")
+
+
+def run_design_command(args: argparse.Namespace) -> int:
+    """``octoarm design``: activations for a target stiffness (docs/impedance.md)."""
+    from octoarm.experiments.design import run_design
+
+    s = run_design(args.target, args.output)
+    for site, errs in s["errors"].items():
+        print(f"design: {site}: " + ", ".join(f"{k} error {v:.2e}" for k, v in errs.items())
+              + f"; probe check {s['probe_check']['relative_difference'][site]:.2e}")
+    print(f"design: {'met' if s['met'] else 'NOT met'} (tolerance {s['tolerance']:g}) in "
+          f"{s['evaluations']} evaluations, {s['design_time_s']:.1f} s; wrote {args.output}")
+    if not s["met"]:
+        print(f"design: {s['reason_not_met']}")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
@@ -410,6 +435,8 @@ COMMANDS: tuple[Command, ...] = (
             _add_plot_arm_arguments, run_plot_arm),
     Command("sweep", "run a simulation or a study over a grid of configurations (Dask) into "
             "one dataset", _add_sweep_arguments, run_sweep_command),
+    Command("design", "activations for a target stiffness at chosen sites of a held arm",
+            _add_design_arguments, run_design_command),
     *(Command(e.name.replace("_", "-"), e.title, _study_arguments(e), _study_runner(e))
       for e in ENTRIES),
 )
