@@ -61,3 +61,88 @@ def test_bad_targets_are_named():
                       basis)
     with pytest.raises(ValueError, match="K_translational"):
         SiteTarget(0, K_translational=np.eye(3))
+
+
+# ---- octoarm design ------------------------------------------------------------------------
+
+TINY_DESIGN = """
+[arm]
+shape = "tapered"
+n_segments = 2
+length_m = 0.024
+width_base_m = 0.012
+width_tip_m = 0.009
+
+[design]
+parameterisation = "segment_group"
+effort_weight = 1e-4
+tolerance = 0.05
+max_evaluations = 40
+
+[[design.target]]
+site = 0
+K_translational = [[1500.0, 0.0], [0.0, 100.0]]
+
+[[design.target]]
+site = 1
+K_rotational = 0.018
+
+[check]
+force_n = 1e-4
+interval_s = 2.0
+"""
+
+
+def test_design_command_writes_result_and_summary(tmp_path):
+    """The achieved K of the summary is the design's; the independent 16-direction probe from
+    the held posture agrees with its translational part (relaxed: 2 s from equilibrium, a
+    1e-4 N push: O(F) nonlinearity ~1e-4), except where a muscle sits at the kink of its
+    force-length law (lambda = 1, passive onset): there the stiffness is one-sided and the
+    probe measures the mean of both sides (measured: 3 % at the tip, with the transverse
+    muscle of boundary 1 at lambda = 1.000000), which the summary reports."""
+    import json
+
+    import xarray as xr
+
+    from octoarm.cli import EXIT_OK, main
+
+    target = tmp_path / "target.toml"
+    target.write_text(TINY_DESIGN)
+    assert main(["design", str(target), "-o", str(tmp_path / "out")]) == EXIT_OK
+    s = json.loads((tmp_path / "out" / "design_summary.json").read_text())
+    assert s["met"] and s["reason_not_met"] is None
+    assert s["errors"]["site 0"]["K_translational"] < 0.05
+    assert s["errors"]["site 1"]["K_rotational"] < 0.05
+    diff = s["probe_check"]["relative_difference"]
+    assert diff["site 0"] < 1e-2
+    assert diff["site 1"] < 1e-2 or s["muscles_at_passive_onset"], (diff, s)
+    with xr.open_dataset(tmp_path / "out" / "design.nc") as ds:
+        assert ds["K_achieved_rotational"].attrs["units"] == "N m rad-1"
+        assert all("long_name" in ds[v].attrs for v in ds.data_vars)
+        np.testing.assert_allclose(ds["K_achieved_rotational"].values[1], 0.018, rtol=0.05)
+        assert np.all((ds["activation"].values >= 0) & (ds["activation"].values <= 1))
+
+
+def test_design_file_errors_name_the_key(tmp_path):
+    from octoarm.experiments.design import load_design
+    from octoarm.io.config import ConfigError
+
+    for text, key in ((TINY_DESIGN.replace("site = 1", "site = 7"), "design.target\\[1\\].site"),
+                      (TINY_DESIGN.replace("knots", "knotz").replace(
+                          "tolerance = 0.05", "tolerance = 0.05\nspeed = 1"), "design.speed"),
+                      (TINY_DESIGN.replace("K_rotational = 0.018", "K_rotational = -1.0"),
+                       "K_rotational")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(ConfigError, match=key):
+            load_design(bad)
+
+
+@pytest.mark.parametrize("name", ["design-stiffen.toml", "design-rotational.toml"])
+def test_shipped_design_targets_load(name):
+    from pathlib import Path
+
+    from octoarm.experiments.design import load_design
+
+    spec = load_design(Path(__file__).parents[1] / "src" / "octoarm" / "configs" / name)
+    assert spec["design"]["targets"]

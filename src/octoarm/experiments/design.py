@@ -6,7 +6,7 @@ The target file (``configs/design-*.toml``)::
                width_tip_m (tapered), gravity (m/s^2)
     [design]   parameterisation = "segment_group" | "profile", knots (profile),
                effort_weight, initial_activation, tolerance (relative, every target),
-               max_evaluations
+               max_evaluations, min_activation (lower bound, default 0)
     [[design.target]]  site, and any of K (3x3), K_translational (2x2, N/m, the probe's
                convention), K_rotational (N m/rad); weight
     [check]    force_n (N), interval_s (s): the independent 16-direction probe estimate
@@ -31,9 +31,12 @@ from octoarm.io.config import ConfigError, read_toml
 
 ARM_KEYS = {"shape", "n_segments", "length_m", "width_base_m", "width_tip_m", "gravity"}
 DESIGN_KEYS = {"parameterisation", "knots", "effort_weight", "initial_activation", "tolerance",
-               "max_evaluations", "target"}
+               "max_evaluations", "min_activation", "target"}
 TARGET_KEYS = {"site", "K", "K_translational", "K_rotational", "weight"}
 CHECK_KEYS = {"force_n", "interval_s"}
+# a muscle within this of lambda = 1 (the passive onset, a kink of the placeholder curves) is
+# reported: the optimiser tends to settle on kinks of a piecewise-smooth objective
+KINK_TOL = 1e-6
 # optimiser tolerance (xtol, ftol, gtol of least_squares): far below any stated target tolerance
 DESIGN_TOL = 1e-8
 
@@ -77,6 +80,10 @@ def load_design(path: str | Path) -> dict[str, Any]:
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"arm.n_segments: an integer >= 1, got {n!r}")
     kind = design.get("parameterisation", "segment_group")
+    if not 0 <= design.get("min_activation", 0.0) < min(design.get("initial_activation", 0.5),
+                                                        1.0) + 1e-12:
+        raise ConfigError(f"design.min_activation: in [0, initial_activation], got "
+                          f"{design.get('min_activation')!r}")
     if kind not in ("segment_group", "profile"):
         raise ConfigError(f"design.parameterisation: 'segment_group' or 'profile', got {kind!r}")
     targets = design.get("target", [])
@@ -127,6 +134,7 @@ def load_design(path: str | Path) -> dict[str, Any]:
             "initial_activation": _number(design, "initial_activation", 0.5, "design.",
                                           positive=True),
             "tolerance": _number(design, "tolerance", 0.02, "design.", positive=True),
+            "min_activation": _number(design, "min_activation", 0.0, "design.", nonneg=True),
             "max_evaluations": int(_number(design, "max_evaluations", 100, "design.",
                                            positive=True)),
             "targets": parsed,
@@ -184,7 +192,8 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
     problem = DesignProblem(params, np.asarray(straight_state(params).positions), targets, basis,
                             effort_weight=d["effort_weight"],
                             initial_theta=np.full(p, min(d["initial_activation"], 1.0)),
-                            max_evaluations=d["max_evaluations"])
+                            max_evaluations=d["max_evaluations"],
+                            min_activation=d["min_activation"])
     t0 = time.perf_counter()
     result = design_activations(problem, tol=DESIGN_TOL)
     design_s = time.perf_counter() - t0
@@ -199,6 +208,13 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
     k_probe = np.asarray(field.K[0])
     probe_err = [float(np.linalg.norm(k_probe[i] - result.K_translational[i])
                        / np.linalg.norm(result.K_translational[i])) for i in range(len(sites))]
+    from octoarm.model.forces import muscle_state
+
+    lam = np.asarray(muscle_state(params, jnp.asarray(result.positions),
+                                  jnp.zeros_like(jnp.asarray(result.positions)),
+                                  jnp.asarray(result.activation)).length) / np.asarray(
+        params.muscle_optimal_length)
+    kinked = [int(i) for i in np.flatnonzero(np.abs(lam - 1.0) < KINK_TOL)]
     tol = d["tolerance"]
     met = all(e <= tol for errs in result.errors.values() for e in errs.values())
     reason = None
@@ -222,6 +238,11 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
         "probe_check": {"force_n": c["force_n"], "interval_s": c["interval_s"],
                         "K_translational": k_probe.tolist(),
                         "relative_difference": dict(zip((f"site {s}" for s in sites), probe_err))},
+        "muscles_at_passive_onset": kinked,
+        "note_passive_onset": (
+            "these muscles sit at lambda = 1 where the passive force starts (MODEL.md 4.5): the "
+            "force-length law has a kink there, the stiffness is one-sided, and the probe, "
+            "which pushes both ways, measures the mean of the two sides" if kinked else None),
         "activation_parameters": dict(zip(basis.names, map(float, result.theta))),
         "at_bounds": list(result.at_bounds),
         "evaluations": result.evaluations, "optimiser": result.status, "cost": result.cost,

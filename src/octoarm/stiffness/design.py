@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 
-from octoarm.model.equilibrium import solve_equilibrium
+from octoarm.model.equilibrium import EquilibriumError, solve_equilibrium
 from octoarm.model.forces import acceleration
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
@@ -145,6 +145,7 @@ class DesignProblem:
     effort_weight: float = 0.0
     initial_theta: np.ndarray | None = None
     max_evaluations: int = 200
+    min_activation: float = 0.0
 
     def __post_init__(self):
         n = self.params.n_segments
@@ -154,6 +155,8 @@ class DesignProblem:
         if self.basis.matrix.shape[0] != 3 * n + 1:
             raise ValueError(f"the activation basis has {self.basis.matrix.shape[0]} rows, the arm "
                              f"{3 * n + 1} muscles")
+        if not 0.0 <= self.min_activation < 1.0:
+            raise ValueError(f"min_activation must be in [0, 1), got {self.min_activation}")
         if not self.effort_weight >= 0:
             raise ValueError(f"effort_weight must be >= 0, got {self.effort_weight}")
 
@@ -266,8 +269,18 @@ def evaluate_design(problem: DesignProblem, theta: np.ndarray, positions=None):
     pairs = jnp.asarray(arm_boundary_nodes(problem.params)[[t.site for t in problem.targets]])
     k3, k2, kr, w = (jnp.asarray(x) for x in _pack_targets(problem.targets))
     act = jnp.asarray(problem.basis.matrix @ np.asarray(theta, dtype=np.float64))
-    start = problem.initial_positions if positions is None else positions
-    eq = solve_equilibrium(problem.params, act, jnp.asarray(start))
+    try:
+        eq = solve_equilibrium(problem.params, act, jnp.asarray(
+            problem.initial_positions if positions is None else positions))
+    except EquilibriumError:
+        try:  # the last posture may be far from this one: start again from the initial one
+            eq = solve_equilibrium(problem.params, act, jnp.asarray(problem.initial_positions))
+        except EquilibriumError as err:
+            raise EquilibriumError(
+                f"design: the arm holds no static equilibrium near its posture at activations "
+                f"{np.round(np.asarray(act), 4).tolist()} ({err}); the targets may need "
+                "activations too low to hold a posture: raise min_activation or check that "
+                "the targets are reachable") from None
     r, j_a, k = _residual_and_jacobian(problem.params, mech, eq.positions, act, pairs, k3, k2, kr,
                                        w, jnp.asarray(float(problem.effort_weight)))
     return (np.asarray(r), np.asarray(j_a) @ problem.basis.matrix, np.asarray(k),
@@ -294,13 +307,17 @@ def achieved_errors(targets, k: np.ndarray) -> dict:
 
 
 def design_activations(problem: DesignProblem, *, tol: float = 1e-12) -> DesignResult:
-    """Solve the design (module docstring): bounded least squares on theta in [0, 1]^p."""
+    """Solve the design (module docstring): bounded least squares on theta in
+    [min_activation, 1]^p (``tol``: least_squares' xtol, ftol and gtol). Raises
+    :class:`~octoarm.model.equilibrium.EquilibriumError` where the optimiser reaches
+    activations at which the arm holds no posture."""
     require_x64("design_activations")
     p = problem.basis.matrix.shape[1]
     theta0 = (np.full(p, 0.5) if problem.initial_theta is None
               else np.asarray(problem.initial_theta, dtype=np.float64))
-    if theta0.shape != (p,) or np.any(theta0 < 0) or np.any(theta0 > 1):
-        raise ValueError(f"initial theta must be {p} values in [0, 1], got {theta0!r}")
+    lo = problem.min_activation
+    if theta0.shape != (p,) or np.any(theta0 < lo) or np.any(theta0 > 1):
+        raise ValueError(f"initial theta must be {p} values in [{lo}, 1], got {theta0!r}")
     cache: dict = {"positions": np.asarray(problem.initial_positions)}
 
     def evaluate(theta):
@@ -312,11 +329,12 @@ def design_activations(problem: DesignProblem, *, tol: float = 1e-12) -> DesignR
 
     sol = scipy.optimize.least_squares(
         lambda th: evaluate(th)["r"], theta0, jac=lambda th: evaluate(th)["j"],
-        bounds=(0.0, 1.0), method="trf", xtol=tol, ftol=tol, gtol=tol,
+        bounds=(lo, 1.0), method="trf", xtol=tol, ftol=tol, gtol=tol,
         max_nfev=problem.max_evaluations, x_scale=1.0)
     c = evaluate(sol.x)
     theta = sol.x
-    at_bounds = tuple(n for n, v in zip(problem.basis.names, theta) if v <= 1e-9 or v >= 1 - 1e-9)
+    at_bounds = tuple(n for n, v in zip(problem.basis.names, theta)
+                      if v <= lo + 1e-9 or v >= 1 - 1e-9)
     return DesignResult(
         theta=theta, activation=problem.basis.matrix @ theta, positions=c["positions"],
         K=c["k"], K_translational=np.asarray(probe_convention(schur_translational(
