@@ -185,9 +185,9 @@ def test_bent_arm_k_symmetric_and_translational_part_is_the_relaxed_limit(bent_e
 
 # Perturbation estimate (18 pushes: 16 force directions, 2 couples) from the equilibrium
 # against the exact relaxed K. Intervals 0.05 s and 2 s: the transients (slowest decay rate
-# ~ tens of 1/s on this arm) have not / have decayed; at 2 s the remaining error is the
-# O(F) nonlinearity, ~F dx''/dx' ~ 1e-4 for F = 1e-3 N. Measured: see the test's assertion
-# message.
+# ~ tens of 1/s on this arm) have not / have decayed. Measured (F = 1e-3 N): 0.23 at 0.05 s,
+# 1.3e-3 at 0.2 s, 1.7e-5 at 2 s; at 2 s the rest is the nonlinearity, O(F^2) because the
+# pushes come in opposite pairs (1.7e-3 at F = 1e-2 N, 1.7e-7 at 1e-4 N)
 PROBE_LONG_RTOL = 2e-3
 
 
@@ -203,9 +203,9 @@ def test_probe_estimate_converges_to_the_exact_limit(bent_equilibrium):
     assert errs[1] < PROBE_LONG_RTOL and errs[0] > 3 * errs[1], errs
 
 
-# central difference in the site velocity, step 1e-4 (m/s, rad/s x 4 mm): the damping force of
-# the linear-in-rate muscle law and the quadratic drag/gamma terms are exact polynomials of
-# degree <= 2 in the velocity, so the central difference is exact up to round-off
+# central difference in the site velocity, step 1e-4 (m/s, rad/s): the drag and gamma terms are
+# quadratic in the velocity (central differences exact for them) and the muscle damping smooth;
+# measured 2.6e-13 (step 1e-4) and 2.1e-14 (step 1e-3) of the largest entry
 VELOCITY_FD_RTOL = 1e-6
 
 
