@@ -458,6 +458,31 @@ def _check_config_first(args: argparse.Namespace) -> None:
             raise ConfigError(f"{where}{err}") from None
 
 
+# --------------------------------------------------------------------------- design
+
+
+def _add_design_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("target", type=Path, help="design target file (TOML), e.g. "
+                        "configs/design-stiffen.toml")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder: design.nc, design_summary.json")
+
+
+def run_design_command(args: argparse.Namespace) -> int:
+    """``octoarm design``: activations for a target stiffness (docs/impedance.md)."""
+    from octoarm.experiments.design import run_design
+
+    s = run_design(args.target, args.output)
+    for site, errs in s["errors"].items():
+        log.info(f"design: {site}: " + ", ".join(f"{k} error {v:.2e}" for k, v in errs.items())
+              + f"; probe check {s['probe_check']['relative_difference'][site]:.2e}")
+    log.info(f"design: {'met' if s['met'] else 'NOT met'} (tolerance {s['tolerance']:g}) in "
+          f"{s['evaluations']} evaluations, {s['design_time_s']:.1f} s; wrote {args.output}")
+    if not s["met"]:
+        log.warning(f"design: {s['reason_not_met']}")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- registry and entry
 
 
@@ -471,6 +496,8 @@ COMMANDS: tuple[Command, ...] = (
             _add_plot_arm_arguments, run_plot_arm),
     Command("sweep", "run a simulation or a study over a grid of configurations (Dask) into "
             "one dataset", _add_sweep_arguments, run_sweep_command),
+    Command("design", "activations for a target stiffness at chosen sites of a held arm",
+            _add_design_arguments, run_design_command),
     *(Command(e.name.replace("_", "-"), e.title, _study_arguments(e), _study_runner(e))
       for e in ENTRIES),
 )
