@@ -16,7 +16,7 @@ quadratically where the target is reachable, which the 1e-6 round trip needs)::
           sqrt(effort_weight / M) a ]
 
 Targets per site: ``K`` the full 3x3 over (x, y, theta), scaled entry by
-entry by sqrt(|K*_ii K*_jj|); ``K_translational`` the 2x2 translational
+entry by ``sqrt(abs(K*_ii K*_jj))``; ``K_translational`` the 2x2 translational
 stiffness in the probe engine's convention (mean nodal force, theta free:
 :func:`~octoarm.stiffness.impedance.probe_convention`), scaled by its
 Frobenius norm; ``K_rotational`` K_theta_theta (N m/rad), relative.
@@ -289,7 +289,7 @@ def evaluate_design(problem: DesignProblem, theta: np.ndarray, positions=None):
 
 def achieved_errors(targets, k: np.ndarray) -> dict:
     """Relative error of every target given the achieved K (S, 3, 3): {"site S": {kind: err}}:
-    3x3: max entry error scaled by sqrt(|K*_ii K*_jj|); 2x2: Frobenius norm relative;
+    3x3: max entry error scaled by ``sqrt(abs(K*_ii K*_jj))``; 2x2: Frobenius norm relative;
     rotational: relative."""
     out = {}
     kt = np.asarray(probe_convention(schur_translational(jnp.asarray(k))))

@@ -6,7 +6,7 @@ Its coordinates are
 
     xi = (x, y, theta),   (x, y) = (v + d)/2,   theta = angle of d - v from +y (rad, CCW),
 
-and the boundary's width w = |d - v| completes them to the four coordinates
+and the boundary's width w = ``abs(d - v)`` completes them to the four coordinates
 of the two nodes. The generalised forces conjugate to xi (virtual work
 F . dc + M dtheta) are the *total* force on the two nodes and the *couple*
 about the midpoint: a couple M is the pair of equal and opposite forces
@@ -118,7 +118,7 @@ def site_nodes_of(model: ProbeableModel, nodes=None) -> np.ndarray:
 
 def site_coordinates(q: Float[Array, " n"], pair) -> Float[Array, " 4"]:
     """(x, y, theta, w) of the boundary with node pair ``pair`` = (ventral, dorsal) indices:
-    midpoint (m), angle of d - v from +y (rad, counter-clockwise), width |d - v| (m)."""
+    midpoint (m), angle of d - v from +y (rad, counter-clockwise), width ``abs(d - v)`` (m)."""
     p = q.reshape(-1, 2)
     pv, pd = p[pair[0]], p[pair[1]]
     c = 0.5 * (pv + pd)
