@@ -53,6 +53,7 @@ _API: dict[str, str] = {
     "solve_equilibrium": "octoarm.model.equilibrium",
     # simulation
     "simulate": "octoarm.sim.simulate",
+    "simulate_batch": "octoarm.sim.simulate",
     "Trajectory": "octoarm.sim.simulate",
     "SimulationUnstable": "octoarm.sim.simulate",
     "StepControl": "octoarm.sim.integrators",
@@ -70,6 +71,7 @@ _API: dict[str, str] = {
     "StiffnessField": "octoarm.stiffness.probe",
     "probe": "octoarm.stiffness.probe",
     "measure_stiffness": "octoarm.stiffness.probe",
+    "measure_stiffness_batch": "octoarm.stiffness.probe",
     "stiffness_field": "octoarm.stiffness.probe",
     "fit_stiffness": "octoarm.stiffness.fit",
     "ellipse_metrics": "octoarm.stiffness.ellipse",
@@ -143,7 +145,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
         TabulatedActivation,
         TravellingWave,
     )
-    from octoarm.sim.simulate import SimulationUnstable, Trajectory, simulate
+    from octoarm.sim.simulate import SimulationUnstable, Trajectory, simulate, simulate_batch
     from octoarm.stiffness.ellipse import ellipse_metrics
     from octoarm.stiffness.fit import fit_stiffness
     from octoarm.stiffness.interface import ForceSplit, OctopusArmModel, ProbeableModel
@@ -155,6 +157,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
         ProbeUnstable,
         StiffnessField,
         measure_stiffness,
+        measure_stiffness_batch,
         probe,
         stiffness_field,
     )

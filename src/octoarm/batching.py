@@ -40,3 +40,35 @@ def apply_in_chunks(fn, arrays, core_ndims, chunk: int):
         parts.append(jax.tree_util.tree_map(lambda a, m=m: np.asarray(a)[:m], out))
     return jax.tree_util.tree_map(
         lambda *a: jnp.asarray(np.concatenate(a).reshape(lead + a[0].shape[1:])), *parts)
+
+
+def stack(items, what: str = "member"):
+    """Stack pytrees of one structure along a new leading (batch) axis, as NumPy-backed JAX arrays.
+
+    Every item must have the same tree structure (static fields included:
+    arm size, enums, step counts) and leaf shapes as the first; otherwise a
+    ``ValueError`` names the first ``what`` that differs and how. Only
+    numeric leaves may differ between members: that is what ``jax.vmap``
+    can batch.
+    """
+    items = list(items)
+    if not items:
+        raise ValueError(f"a batch needs at least one {what}")
+    leaves0, treedef0 = jax.tree_util.tree_flatten(items[0])
+    for i, item in enumerate(items[1:], start=1):
+        leaves, treedef = jax.tree_util.tree_flatten(item)
+        if treedef != treedef0:
+            raise ValueError(
+                f"{what} {i} differs from {what} 0 in structure (arm size, a static option or "
+                f"the kind of an object), not only in numbers: it cannot share a batch")
+        for k, (a, b) in enumerate(zip(leaves0, leaves)):
+            if np.shape(a) != np.shape(b):
+                raise ValueError(f"{what} {i} has an array of shape {np.shape(b)} where {what} 0 "
+                                 f"has {np.shape(a)} (leaf {k}): it cannot share a batch")
+    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack([np.asarray(x) for x in a])),
+                                  *items)
+
+
+def take(tree, index):
+    """``tree`` with every leaf indexed by ``index`` along its leading axis."""
+    return jax.tree_util.tree_map(lambda a: a[index], tree)

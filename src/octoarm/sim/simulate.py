@@ -18,6 +18,7 @@ non-finite is ever returned.
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -27,7 +28,7 @@ from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
 from octoarm.runtime import require_x64
-from octoarm.batching import apply_in_chunks
+from octoarm.batching import apply_in_chunks, stack, take
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
 from octoarm.model.jacobian import acceleration_jacobian
@@ -85,12 +86,27 @@ def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepCont
     return StepControl(rtol=rtol, atol=atol, **kwargs)
 
 
-@eqx.filter_jit
-def advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl):
-    """Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive)."""
+def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl):
     acc = arm_acceleration_fn(params, schedule, external)
     jac = arm_jacobian_fn(params, schedule, external)
     return integrate_adaptive(acc, t0, y0, targets, h0, control, jac)
+
+
+#: Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive).
+advance = eqx.filter_jit(_advance)
+
+
+@eqx.filter_jit
+def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
+                  control: StepControl):
+    """:func:`advance` of B runs at once: every argument but ``external`` has a leading axis B.
+
+    The runs step in lockstep inside one ``jax.vmap``-ed while loop, each
+    with its own adaptive step size; a finished or failed run is frozen (its
+    lane computes and discards) until the slowest one reaches its target.
+    """
+    return jax.vmap(_advance, in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
+        params, schedule, external, t0, y0, targets, h0, control)
 
 
 class Trajectory(eqx.Module):
@@ -193,18 +209,7 @@ def simulate(
     ``ActivationError`` when the schedule leaves [0, 1] at an output time.
     """
     require_x64("simulate")
-    schedule = as_schedule(params, schedule)
-    times = np.asarray(times_s, dtype=np.float64)
-    if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)):
-        raise ValueError(f"times_s must be a 1-D array of finite times, got {times_s!r}")
-    if np.any(np.diff(times) <= 0):
-        raise ValueError("times_s must increase strictly")
-    y0 = np.asarray(state0.flat())
-    if not np.all(np.isfinite(y0)):
-        raise ValueError("initial state contains non-finite values")
-    acts = np.asarray(_activations(schedule, jnp.asarray(times)))
-    check_activations(acts, params.n_segments, "schedule output")
-    control = control if control is not None else default_control(params)
+    schedule, times, y0, acts, control = _prepared(params, state0, schedule, times_s, control)
     kernel_schedule = schedule.kernel_form()  # the wave and constant schedules share one compilation
 
     start = _time.perf_counter()
@@ -216,13 +221,7 @@ def simulate(
     # strongly typed float64 from the start, so every chunk reuses one compilation
     h = jnp.asarray(control.h_initial, dtype=jnp.float64)
     n_acc = n_rej = 0
-    bar = tqdm(
-        total=float(times[-1] - times[0]),
-        unit="sim-s",
-        delay=3.0,
-        disable=not progress,
-        bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]",
-    )
+    bar = _bar(float(times[-1] - times[0]), progress)
     try:
         with one_lapack_thread():  # see one_lapack_thread: N >= 24 would split the LU
             for c in range(n_chunks):
@@ -243,7 +242,41 @@ def simulate(
                 n_rej += int(stats.n_rejected)
     finally:
         bar.close()
-    saved = ArmState.from_flat(np.concatenate(ys, axis=0), params.rest_positions.shape)  # NumPy
+    return _trajectory(params, external, times, acts, np.concatenate(ys, axis=0), n_acc, n_rej,
+                       _time.perf_counter() - start)
+
+
+def _prepared(params: ArmParams, state0: ArmState, schedule, times_s, control):
+    """Checked inputs of one run: (schedule, times, y0, activations at the times, control)."""
+    schedule = as_schedule(params, schedule)
+    times = np.asarray(times_s, dtype=np.float64)
+    if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)):
+        raise ValueError(f"times_s must be a 1-D array of finite times, got {times_s!r}")
+    if np.any(np.diff(times) <= 0):
+        raise ValueError("times_s must increase strictly")
+    y0 = np.asarray(state0.flat())
+    if not np.all(np.isfinite(y0)):
+        raise ValueError("initial state contains non-finite values")
+    acts = np.asarray(_activations(schedule, jnp.asarray(times)))
+    check_activations(acts, params.n_segments, "schedule output")
+    control = control if control is not None else default_control(params)
+    return schedule, times, y0, acts, control
+
+
+def _bar(total_s: float, progress: bool):
+    return tqdm(
+        total=total_s,
+        unit="sim-s",
+        delay=3.0,
+        disable=not progress,
+        bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]",
+    )
+
+
+def _trajectory(params: ArmParams, external, times, acts, ys, n_acc: int, n_rej: int,
+                wall_time_s: float) -> Trajectory:
+    """The :class:`Trajectory` of saved flat states ``ys`` (T, 2n) at ``times``: its diagnostics."""
+    saved = ArmState.from_flat(ys, params.rest_positions.shape)  # NumPy
     states = ArmState(jnp.asarray(saved.positions), jnp.asarray(saved.velocities))
     fb, area, en = apply_in_chunks(
         lambda a, q, v: diagnostics(params, external, a, q, v),
@@ -261,5 +294,133 @@ def simulate(
         energy_gravitational=en["gravitational"],
         n_accepted_steps=n_acc,
         n_rejected_steps=n_rej,
-        wall_time_s=_time.perf_counter() - start,
+        wall_time_s=wall_time_s,
     )
+
+
+def simulate_batch(
+    params: Sequence[ArmParams],
+    states0: Sequence[ArmState],
+    schedules: Sequence,
+    times_s,
+    *,
+    external=None,
+    controls: Sequence[StepControl] | StepControl | None = None,
+    chunk: int = 25,
+    progress: bool = True,
+    return_failures: bool = False,
+) -> list[Trajectory | SimulationUnstable]:
+    """:func:`simulate` of B runs that differ only in numbers, as one ``vmap``-ed batch.
+
+    ``params``, ``states0``, ``schedules``: one per run (B of each). The runs
+    must share the arm size and every non-numeric option (the same tree
+    structure and shapes after :meth:`~octoarm.sim.schedules.ActivationSchedule.kernel_form`;
+    a ``ValueError`` names the first run that differs): e.g. arms of other
+    widths, lengths or muscle strengths, waves of other travel times,
+    other tolerances. ``times_s``: the output times (s), (T,) shared or
+    (B, T), one row per run (the same count T). ``controls``: one
+    :class:`StepControl` per run, one for all, or None (the default of each
+    arm). ``external``: constant nodal forces (N+1, 2, 2) N shared by all.
+
+    Each run takes its own adaptive steps; the batch advances in lockstep
+    (one compiled call per chunk of output times for all B runs), so its
+    cost is about that of its slowest run, with the loop and dispatch
+    overheads shared. Each run's trajectory equals :func:`simulate`'s to
+    rounding (the batched kernel rounds differently; see
+    ``tests/test_batch.py``). A run that fails is dropped from the rest of
+    the batch (its lane then repeats a healthy run); with
+    ``return_failures`` its :class:`SimulationUnstable` takes its place in
+    the returned list, otherwise the first failure is raised after the batch.
+    Returns one :class:`Trajectory` per run, in order; each one's
+    ``wall_time_s`` is the whole batch's.
+    """
+    require_x64("simulate_batch")
+    params, states0, schedules = list(params), list(states0), list(schedules)
+    n = len(params)
+    if n < 1 or len(states0) != n or len(schedules) != n:
+        raise ValueError(f"simulate_batch needs as many states0 ({len(states0)}) and schedules "
+                         f"({len(schedules)}) as params ({n}), at least one")
+    times_all = np.asarray(times_s, dtype=np.float64)
+    if times_all.ndim == 1:
+        times_all = np.broadcast_to(times_all, (n,) + times_all.shape)
+    if times_all.ndim != 2 or times_all.shape[0] != n:
+        raise ValueError(f"times_s must have shape (T,) or (B, T) with B = {n} runs, got "
+                         f"{np.shape(times_s)}")
+    if controls is None or isinstance(controls, StepControl):
+        controls = [controls] * n
+    controls = list(controls)
+    if len(controls) != n:
+        raise ValueError(f"give one StepControl per run ({n}), one for all or None, got "
+                         f"{len(controls)}")
+    prepared = []
+    for b in range(n):
+        try:
+            prepared.append(_prepared(params[b], states0[b], schedules[b], times_all[b],
+                                      controls[b]))
+        except ValueError as err:
+            raise type(err)(f"run {b}: {err}") from None
+    p_b = stack(params, "run")
+    times_all = np.stack([p[1] for p in prepared])
+    y_all = np.stack([p[2] for p in prepared])
+    s_b = stack([p[0].kernel_form() for p in prepared], "run's schedule")
+    c_b = stack([p[4] for p in prepared], "run's step control")
+
+    start = _time.perf_counter()
+    targets = times_all[:, 1:]
+    n_t = targets.shape[1]
+    n_chunks = -(-n_t // chunk) if n_t else 0
+    ys = [y_all[:, None, :]]
+    t = times_all[:, 0].copy()
+    y = y_all.copy()
+    h = np.asarray(c_b.h_initial, dtype=np.float64).copy()
+    n_acc = np.zeros(n, dtype=np.int64)
+    n_rej = np.zeros(n, dtype=np.int64)
+    failures: dict[int, SimulationUnstable] = {}
+    lanes = np.arange(n)
+    run_p, run_s, run_c = p_b, s_b, c_b
+    bar = _bar(float(times_all[0, -1] - times_all[0, 0]), progress)
+    try:
+        with one_lapack_thread():
+            for c in range(n_chunks):
+                block = targets[:, c * chunk : (c + 1) * chunk]
+                m = block.shape[1]
+                padded = np.concatenate([block, np.repeat(block[:, -1:], chunk - m, axis=1)],
+                                        axis=1)
+                out, h_new, stats = advance_batch(
+                    run_p, run_s, external, jnp.asarray(t[lanes]), jnp.asarray(y[lanes]),
+                    jnp.asarray(padded[lanes]), jnp.asarray(h[lanes]), run_c)
+                status = np.asarray(stats.status)
+                out = np.asarray(out)[:, :m]
+                alive = np.array([b not in failures for b in range(n)])
+                for b in np.flatnonzero(alive & (status != STATUS_OK)):
+                    failures[int(b)] = _failure(int(status[b]), float(stats.fail_time[b]),
+                                                int(stats.worst_component[b]),
+                                                take(p_b, int(b)))
+                alive = np.array([b not in failures for b in range(n)])
+                if not alive.any():
+                    break
+                ys.append(out)
+                y = out[:, -1]
+                h = np.asarray(h_new).copy()
+                t = block[:, -1].copy()
+                n_acc += np.where(alive, np.asarray(stats.n_accepted), 0)
+                n_rej += np.where(alive, np.asarray(stats.n_rejected), 0)
+                bar.update(float(block[0, -1] - times_all[0, 0]) - bar.n)
+                if not alive.all():  # failed lanes repeat the first healthy run from now on
+                    lanes = np.where(alive, np.arange(n), np.flatnonzero(alive)[0])
+                    run_p, run_s, run_c = (take(tree, jnp.asarray(lanes))
+                                           for tree in (p_b, s_b, c_b))
+    finally:
+        bar.close()
+    wall = _time.perf_counter() - start
+    saved = np.concatenate(ys, axis=1)
+    results: list[Trajectory | SimulationUnstable] = []
+    for b in range(n):
+        if b in failures:
+            results.append(failures[b])
+            continue
+        results.append(_trajectory(params[b], external, times_all[b], prepared[b][3], saved[b],
+                                   int(n_acc[b]), int(n_rej[b]), wall))
+    if failures and not return_failures:
+        raise failures[min(failures)]
+    return results

@@ -20,6 +20,7 @@ chunk, time and site (no recompilation per probe).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import equinox as eqx
 import jax
@@ -28,6 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
+from octoarm.batching import stack, take
 from octoarm.runtime import require_x64
 from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
@@ -161,28 +163,37 @@ def _take(tree, index):
     return jax.tree_util.tree_map(lambda a: a[index], tree)
 
 
-@eqx.filter_jit
-def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s):
-    """dx, dF, point and tangent for a chunk of times: every site and direction at each time."""
+def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s):
+    """dx, dF, point and tangent of every site and direction at one time (one state)."""
     n_s, n_d = sites.shape[0], forces.shape[0]
     site_flat = jnp.repeat(sites, n_d)
     force_flat = jnp.tile(forces, (n_s, 1))
+    loads = jax.vmap(model.point_load)(site_flat, force_flat)
+    ref_end, ends = model.run_batch(state, act, loads, duration_s)
+    zero = model.zero_load()
+    x_unp = jax.vmap(lambda s: model.site_point(ref_end, s))(sites)
+    f_unp = jax.vmap(lambda s: model.static_site_force_variants(ref_end, act, zero, s))(sites)
+    x_per = jax.vmap(model.site_point)(ends, site_flat).reshape(n_s, n_d, 2)
+    f_per = jax.vmap(lambda e, load, s: model.static_site_force_variants(e, act, load, s))(
+        ends, loads, site_flat
+    ).reshape(n_s, n_d, -1, 2)
+    point0 = jax.vmap(lambda s: model.site_point(state, s))(sites)
+    tangent0 = jax.vmap(lambda s: model.site_tangent(state, s))(sites)
+    return x_per - x_unp[:, None], f_per - f_unp[:, None], point0, tangent0
 
-    def one(state, act):
-        loads = jax.vmap(model.point_load)(site_flat, force_flat)
-        ref_end, ends = model.run_batch(state, act, loads, duration_s)
-        zero = model.zero_load()
-        x_unp = jax.vmap(lambda s: model.site_point(ref_end, s))(sites)
-        f_unp = jax.vmap(lambda s: model.static_site_force_variants(ref_end, act, zero, s))(sites)
-        x_per = jax.vmap(model.site_point)(ends, site_flat).reshape(n_s, n_d, 2)
-        f_per = jax.vmap(lambda e, load, s: model.static_site_force_variants(e, act, load, s))(
-            ends, loads, site_flat
-        ).reshape(n_s, n_d, -1, 2)
-        point0 = jax.vmap(lambda s: model.site_point(state, s))(sites)
-        tangent0 = jax.vmap(lambda s: model.site_tangent(state, s))(sites)
-        return x_per - x_unp[:, None], f_per - f_unp[:, None], point0, tangent0
 
-    return jax.vmap(one)(states, activations)
+@eqx.filter_jit
+def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s):
+    """dx, dF, point and tangent for a chunk of times: every site and direction at each time."""
+    return jax.vmap(lambda state, act: _probe_one(model, state, act, sites, forces, duration_s))(
+        states, activations)
+
+
+@eqx.filter_jit
+def _probe_pairs(models: ProbeableModel, states, activations, sites, forces, duration_s):
+    """:func:`_probe_times` for a chunk of (model, time) pairs: ``models`` has a leading axis too."""
+    return jax.vmap(lambda model, state, act: _probe_one(model, state, act, sites, forces,
+                                                         duration_s))(models, states, activations)
 
 
 def check_sites(model: ProbeableModel, sites) -> np.ndarray:
@@ -294,17 +305,25 @@ def probe(
     """
     sites_np = check_sites(model, sites)
     result, _ = probe_runs(model, states, activations, sites_np, settings, progress=progress)
+    unstable = _unstable(result, sites_np)
+    if unstable is not None:
+        raise unstable
+    return result
+
+
+def _unstable(result: ProbeResult, sites_np: np.ndarray) -> ProbeUnstable | None:
+    """The :class:`ProbeUnstable` of a result holding non-finite runs, or None."""
     dx, dF = np.asarray(result.dx), np.asarray(result.dF_static_variants)
     bad = ~(np.isfinite(dx).all(axis=-1) & np.isfinite(dF).all(axis=(-1, -2)))
-    if bad.any():
-        ti, si, di = (int(v) for v in np.argwhere(bad)[0])
-        raise ProbeUnstable(
-            f"{int(bad.sum())} probe runs went unstable (non-finite), the first at time index "
-            f"{ti}, site {int(sites_np[si])}, direction {di}; use more probe steps "
-            f"([probe] steps, OctopusArmModel.probe_steps) or a shorter or gentler probe",
-            time_index=ti, site=int(sites_np[si]),
-        )
-    return result
+    if not bad.any():
+        return None
+    ti, si, di = (int(v) for v in np.argwhere(bad)[0])
+    return ProbeUnstable(
+        f"{int(bad.sum())} probe runs went unstable (non-finite), the first at time index "
+        f"{ti}, site {int(sites_np[si])}, direction {di}; use more probe steps "
+        f"([probe] steps, OctopusArmModel.probe_steps) or a shorter or gentler probe",
+        time_index=ti, site=int(sites_np[si]),
+    )
 
 
 def stiffness_field(result: ProbeResult, variant: int = 0) -> StiffnessField:
@@ -331,3 +350,86 @@ def measure_stiffness(
 ) -> StiffnessField:
     """Probe and fit: the paper's stiffness at every (time, site)."""
     return stiffness_field(probe(model, states, activations, sites, settings, progress=progress))
+
+
+def measure_stiffness_batch(
+    models: Sequence[ProbeableModel],
+    states: Sequence,
+    activations: Sequence,
+    sites,
+    settings: ProbeSettings = ProbeSettings(),
+    *,
+    progress: bool = True,
+    return_failures: bool = False,
+) -> list[StiffnessField | ProbeUnstable]:
+    """:func:`measure_stiffness` of B models that differ only in numbers, as one batch.
+
+    ``models``: B probeable models of one structure (e.g. ``OctopusArmModel``
+    of arms of one size with other widths or muscle strengths; a
+    ``ValueError`` names the first that differs); ``states[b]``,
+    ``activations[b]``: model b's states and activations at its T probe
+    times (the same T for every model; the times themselves may differ);
+    ``sites``: the site indices (S,), shared. Every (model, time) pair runs
+    all S x D pushed copies, ``settings.chunk_size`` copies per compiled call
+    as in :func:`probe` (at least one pair), the pairs of all models in one
+    sequence of calls. Each field equals :func:`measure_stiffness` of its
+    model alone to rounding (another compiled kernel; see
+    ``tests/test_batch.py``). A model whose probes go non-finite gets its
+    :class:`ProbeUnstable` in the list (``return_failures``), or the first
+    is raised. Returns one :class:`StiffnessField` per model, in order.
+    """
+    require_x64("measure_stiffness_batch")
+    models, states, activations = list(models), list(states), list(activations)
+    n = len(models)
+    if n < 1 or len(states) != n or len(activations) != n:
+        raise ValueError(f"measure_stiffness_batch needs as many states ({len(states)}) and "
+                         f"activations ({len(activations)}) as models ({n}), at least one")
+    sites_np = check_sites(models[0], sites)
+    lengths = set()
+    for b in range(n):
+        try:
+            lengths.add(check_probe_inputs(states[b], activations[b]))
+        except ValueError as err:
+            raise ValueError(f"model {b}: {err}") from None
+    if len(lengths) != 1:
+        raise ValueError(f"every model needs the same number of probe times, got {sorted(lengths)}")
+    (n_t,) = lengths
+    models_b = stack(models, "model")
+    states_b = stack(states, "model's states")
+    acts_b = stack(activations, "model's activations")
+    sites_j = jnp.asarray(sites_np)
+    forces = settings.force_n * probe_directions(settings.n_directions)
+    dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
+    per_pair = sites_np.size * settings.n_directions
+    n_pairs = n * n_t
+    p_chunk = max(1, settings.chunk_size // per_pair)
+    p_chunk = min(p_chunk, 1 << max(n_pairs - 1, 0).bit_length())
+    outs = []
+    with (tqdm(total=n_pairs * per_pair, unit="probe", delay=3.0, disable=not progress) as bar,
+          one_lapack_thread()):
+        for start in range(0, n_pairs, p_chunk):
+            idx = np.arange(start, start + p_chunk).clip(max=n_pairs - 1)
+            member, time = jnp.asarray(idx // n_t), jnp.asarray(idx % n_t)
+            res = _probe_pairs(
+                take(models_b, member),
+                jax.tree_util.tree_map(lambda a: a[member, time], states_b),
+                jax.tree_util.tree_map(lambda a: a[member, time], acts_b),
+                sites_j, forces, dur,
+            )
+            m = min(p_chunk, n_pairs - start)
+            outs.append([np.asarray(r)[:m] for r in res])
+            bar.update(m * per_pair)
+    dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]).reshape(
+        (n, n_t) + outs[0][i].shape[1:]) for i in range(4))
+    fields: list[StiffnessField | ProbeUnstable] = []
+    for b in range(n):
+        result = ProbeResult(
+            jnp.asarray(dx[b]), jnp.asarray(dF[b, ..., 0, :]), jnp.asarray(dF[b]),
+            jnp.asarray(point0[b]), jnp.asarray(tangent0[b]), forces,
+        )
+        unstable = _unstable(result, sites_np)
+        fields.append(unstable if unstable is not None else stiffness_field(result))
+    failed = [f for f in fields if isinstance(f, ProbeUnstable)]
+    if failed and not return_failures:
+        raise failed[0]
+    return fields
