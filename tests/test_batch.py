@@ -89,7 +89,7 @@ def test_a_batch_of_probe_maps_equals_each_map_alone(runs):
     cfgs, built, controls = runs
     trajs = simulate_batch([b[0] for b in built], [b[1] for b in built], [b[2] for b in built],
                            built[0][3], controls=controls, progress=False)
-    idx = np.array([1, 3, 5])
+    idx = np.array([0, 2, 5])  # the 3 probe times of tests/test_sweep_batch.py: same shapes
     models = [OctopusArmModel(b[0], probe_steps=c.probe.steps, force_split=c.probe.force_split)
               for b, c in zip(built, cfgs)]
     states = [ArmState(t.positions[idx], t.velocities[idx]) for t in trajs]

@@ -355,6 +355,9 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zarr", action="store_true", help="also write DIR/sweep.zarr")
     parser.add_argument("--no-figures", action="store_true", help="write no figures")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--batch", type=int, default=None, metavar="N",
+                        help="run points that differ only in numbers as vmapped batches of at "
+                             "most N points, one task each (docs/sweeps.md)")
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
@@ -364,6 +367,10 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from octoarm.sweeps.spec import load_sweep
 
     sweep = load_sweep(args.sweep)  # every point validated before anything starts
+    if args.batch is not None and args.batch < 1:
+        from octoarm.io.config import ConfigError
+
+        raise ConfigError(f"--batch {args.batch}: give the most points per batch, >= 1")
     cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
     cache = None if str(cache).lower() == "none" else str(cache)
     clients = []
@@ -383,7 +390,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     try:
         result = run_sweep(sweep, args.output, executor, recompute=args.recompute,
                            retry_failed=args.retry_failed, progress=not args.no_progress,
-                           figures=not args.no_figures, zarr=args.zarr)
+                           figures=not args.no_figures, zarr=args.zarr, batch_size=args.batch)
     finally:
         if clients:
             from octoarm.sweeps.cluster import close

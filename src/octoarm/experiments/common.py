@@ -387,6 +387,7 @@ def run_study(
     recompute: bool = False,
     progress: bool = True,
     figures: bool = True,
+    dataset: xr.Dataset | None = None,
 ) -> StudyOutput:
     """Run (or reuse) ``study`` into ``out_dir``: its netCDF file, summary JSON and figures.
 
@@ -396,6 +397,9 @@ def run_study(
     into ``out_dir`` with the same configuration (its figures not drawn).
     ``recompute``: recompute even if the file is current (the reaching study
     this call runs is reused as usual). ``figures=False`` skips the figures.
+    ``dataset``: the study's dataset already computed from exactly this
+    configuration (the batched sweep path, :mod:`octoarm.sweeps.engine`),
+    written in place of computing it.
     """
     out = check_output_folder(out_dir)  # before a minute is computed
     cfg = study_config(study, config, quick=quick, overrides=overrides)
@@ -412,6 +416,8 @@ def run_study(
     path = out / study.file_name
 
     def compute():
+        if dataset is not None:
+            return dataset
         log.info("%s: computing %s", study.name, path)  # a sign of life, also without progress
         return study.compute(cfg, inputs, progress=progress)
 

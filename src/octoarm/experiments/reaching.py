@@ -204,6 +204,22 @@ def run_reaching(
     model = OctopusArmModel(params, probe_steps=probe_steps, force_split=force_split)
     sites = np.arange(model.n_sites)
     field = probe_trajectory(model, traj, times, sites, probe, progress=progress)
+    return reaching_dataset(params, model, traj, field, probe, front_arc_position_m), traj
+
+
+def reaching_dataset(params: ArmParams, model: OctopusArmModel, traj: Trajectory,
+                     field: StiffnessField, probe: ProbeSettings,
+                     front_arc_position_m=None) -> xr.Dataset:
+    """The reaching study's dataset of a reach ``traj`` probed at every saved time and site.
+
+    ``field``: the stiffness at every time of ``traj`` and every site of
+    ``model`` (:func:`probe_trajectory`, or a member of
+    :func:`~octoarm.stiffness.probe.measure_stiffness_batch`); the bend and
+    the trajectory's variables are added here (see :func:`run_reaching`).
+    """
+    times = np.asarray(traj.times)
+    sites = np.arange(model.n_sites)
+    probe_steps = model.probe_steps
     ds = probed_dataset(params, model, field, times, sites, probe, probe_steps)
 
     front = None if front_arc_position_m is None else jnp.asarray(front_arc_position_m)
@@ -238,7 +254,66 @@ def run_reaching(
         simulation_rejected_steps=int(traj.n_rejected_steps),
         max_area_error=float(traj.max_area_error),
     )
-    return ds, traj
+    return ds
+
+
+def reaching_datasets(cfgs: list[Config], *, progress: bool = True) -> list[xr.Dataset | Exception]:
+    """The reaching study's dataset of each configuration, computed as one batch.
+
+    The configurations must differ only in numbers (one arm size, the same
+    probe settings, steps and force split, as many probe times): the reaches
+    run as one :func:`~octoarm.sim.simulate.simulate_batch`, their probes as
+    one :func:`~octoarm.stiffness.probe.measure_stiffness_batch`; each
+    dataset equals :meth:`ReachingStudy.compute` of its configuration to
+    rounding. A configuration that fails (building its run, an unstable
+    reach or probe) gets its exception in the list; the others go on. A
+    ``ValueError`` is raised when the configurations cannot share a batch.
+    """
+    from octoarm.runtime import Float64Required
+    from octoarm.sim.simulate import simulate_batch
+    from octoarm.stiffness.probe import measure_stiffness_batch
+
+    results: list[xr.Dataset | Exception | None] = [None] * len(cfgs)
+    runs = {}
+    for i, cfg in enumerate(cfgs):
+        try:
+            params, state0, schedule, _ = build_run(cfg)
+            times = probe_times(cfg)
+            runs[i] = (params, state0, schedule, times, build_control(cfg, params),
+                       activation_front(schedule, times))
+        except Float64Required:
+            raise
+        except Exception as err:  # noqa: BLE001 - this configuration fails, the others go on
+            results[i] = err
+    if runs:
+        settings = build_probe(cfgs[next(iter(runs))])
+
+        def probe_of(cfg):
+            p = build_probe(cfg)
+            return (p.force_n, p.interval_s, p.n_directions, cfg.probe.steps, cfg.probe.force_split)
+
+        if len({probe_of(cfgs[i]) for i in runs}) > 1:
+            raise ValueError("the configurations' probes differ (force, interval, directions, "
+                             "steps or force split): they cannot share a batch")
+        order = list(runs)
+        trajs = simulate_batch([runs[i][0] for i in order], [runs[i][1] for i in order],
+                               [runs[i][2] for i in order], np.stack([runs[i][3] for i in order]),
+                               controls=[runs[i][4] for i in order], progress=progress,
+                               return_failures=True)
+        probed = [(i, t) for i, t in zip(order, trajs) if not isinstance(t, Exception)]
+        for i, t in zip(order, trajs):
+            if isinstance(t, Exception):
+                results[i] = t
+        if probed:
+            models = [probed_model(cfgs[i], runs[i][0]) for i, _ in probed]
+            fields = measure_stiffness_batch(
+                models, [ArmState(t.positions, t.velocities) for _, t in probed],
+                [t.activations for _, t in probed], np.arange(models[0].n_sites), settings,
+                progress=progress, return_failures=True)
+            for (i, traj), model, field in zip(probed, models, fields):
+                results[i] = field if isinstance(field, Exception) else reaching_dataset(
+                    runs[i][0], model, traj, field, settings, runs[i][5])
+    return results  # type: ignore[return-value]
 
 
 def bend_sites(ds: xr.Dataset) -> np.ndarray:

@@ -26,6 +26,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from octoarm.io.atomic import write_text_atomic
 from octoarm.sweeps.spec import (
     COMPUTED,
@@ -136,13 +138,218 @@ def run_point(task: PointTask) -> PointOutcome:
     except Float64Required:
         raise
     except Exception as err:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
-        message = " ".join(f"{type(err).__name__}: {err}".split())
-        outcome = PointOutcome(task.index, FAILED, error=message,
-                               seconds=time.perf_counter() - start, code_version=code_version())
-        write_text_atomic(folder / "traceback.txt", traceback.format_exc())
+        outcome = _failure(task, err, time.perf_counter() - start)
+    return _record(task, outcome)
+
+
+def _failure(task: PointTask, err: BaseException, seconds: float) -> PointOutcome:
+    """The failed outcome of ``task`` (its message), its traceback written beside it."""
+    from octoarm.experiments.common import code_version
+
+    message = " ".join(f"{type(err).__name__}: {err}".split())
+    text = "".join(traceback.format_exception(type(err), err, err.__traceback__))
+    write_text_atomic(Path(task.folder) / "traceback.txt", text)
+    return PointOutcome(task.index, FAILED, error=message, seconds=seconds,
+                        code_version=code_version())
+
+
+def _record(task: PointTask, outcome: PointOutcome) -> PointOutcome:
+    """Write the point's ``outcome.json`` (atomically) and return the outcome."""
     record = {**outcome.to_dict(), "run": task.run, "config": task.config}
-    write_text_atomic(folder / OUTCOME_FILE, json.dumps(record, indent=2))
+    write_text_atomic(Path(task.folder) / OUTCOME_FILE, json.dumps(record, indent=2))
     return outcome
+
+
+# --------------------------------------------------------------------------- batches
+
+#: What a point may run for it to share a ``vmap``-ed batch with others (:func:`run_batch`).
+BATCHABLE = (SIMULATE, "reaching")
+
+
+def _numbers_masked(value: Any) -> Any:
+    """``value`` (a configuration mapping) with every float replaced by None."""
+    if isinstance(value, dict):
+        return {k: _numbers_masked(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_numbers_masked(v) for v in value]
+    return None if isinstance(value, float) else value
+
+
+def batch_key(point: Point) -> str | None:
+    """Points with equal keys may share a batch; None: the point runs alone.
+
+    The key is what the point runs and its configuration with every float
+    masked (integers, such as the arm's segment count or the probe steps,
+    and every choice kept), the number of its output (or probe) times, and
+    its ``[probe]`` table whole (one batch shares its probe settings). Two
+    points with one key differ only in floating-point numbers, which become
+    array leaves of one structure; :func:`run_batch` checks that structure
+    again and runs the points alone when it differs.
+    """
+    if point.run not in BATCHABLE:
+        return None
+    try:
+        if point.run == SIMULATE:
+            from octoarm.io.config import output_times
+
+            config = {k: v for k, v in point.config.to_dict().items() if k != "study"}
+            n_times = len(output_times(point.config.simulation))
+        else:
+            from octoarm.experiments.reaching import probe_times
+
+            config = point.config.to_dict(study=point.run)
+            n_times = len(probe_times(point.config))
+    except Exception:  # noqa: BLE001 - a point that cannot even say its times runs (and fails) alone
+        return None
+    masked = {**_numbers_masked(config), "probe": config.get("probe")}
+    return json.dumps({"run": point.run, "config": masked, "n_times": n_times}, sort_keys=True)
+
+
+def batches(points: list[Point], batch_size: int) -> list[list[Point]]:
+    """``points`` in batches of at most ``batch_size`` that may share a batch (:func:`batch_key`).
+
+    Points of one key are split into the fewest batches of at most
+    ``batch_size``, of near-equal sizes; unbatchable points are batches of
+    one. In the order of each batch's first point.
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    groups: dict[Any, list[Point]] = {}
+    for p in points:
+        key = batch_key(p)
+        groups.setdefault(("alone", p.index) if key is None else key, []).append(p)
+    out = []
+    for group in groups.values():
+        n = -(-len(group) // batch_size)
+        size, extra = divmod(len(group), n)
+        start = 0
+        for i in range(n):
+            stop = start + size + (i < extra)
+            out.append(group[start:stop])
+            start = stop
+    return sorted(out, key=lambda b: b[0].index)
+
+
+def _result_path(task: PointTask) -> Path:
+    return Path(task.folder) / (SIMULATE_FILE if task.run == SIMULATE else f"{task.run}.nc")
+
+
+def _is_current(task: PointTask, cfg) -> bool:
+    """Whether the point's result is already there, from this configuration and code."""
+    from octoarm.experiments.common import is_current
+
+    identity = cfg.to_dict() if task.run == SIMULATE else cfg.to_dict(study=task.run)
+    return is_current(_result_path(task), identity)
+
+
+def _simulate_datasets(cfgs: list, *, progress: bool) -> list:
+    """The ``simulate`` result of each configuration, as one batch (exceptions in place)."""
+    from octoarm.io.config import build_control, build_run
+    from octoarm.io.trajectory import activation_front, trajectory_to_dataset
+    from octoarm.runtime import Float64Required
+    from octoarm.sim.simulate import simulate_batch
+
+    results: list = [None] * len(cfgs)
+    runs = {}
+    for i, cfg in enumerate(cfgs):
+        try:
+            params, state0, schedule, times = build_run(cfg)
+            runs[i] = (params, state0, schedule, times, build_control(cfg, params))
+        except Float64Required:
+            raise
+        except Exception as err:  # noqa: BLE001 - this point fails, the others go on
+            results[i] = err
+    if runs:
+        order = list(runs)
+        trajs = simulate_batch([runs[i][0] for i in order], [runs[i][1] for i in order],
+                               [runs[i][2] for i in order], np.stack([runs[i][3] for i in order]),
+                               controls=[runs[i][4] for i in order], progress=progress,
+                               return_failures=True)
+        for i, traj in zip(order, trajs):
+            params, _, schedule, times, _ = runs[i]
+            results[i] = traj if isinstance(traj, Exception) else trajectory_to_dataset(
+                traj, params, cfgs[i].to_dict(),
+                front_arc_position=activation_front(schedule, times))
+    return results
+
+
+def run_batch(tasks: tuple[PointTask, ...]) -> list[PointOutcome]:
+    """Run (or reuse) points that differ only in numbers as one ``vmap``-ed batch.
+
+    Each point is still written into its own folder, atomically, exactly
+    as :func:`run_point` writes it (its result, then ``outcome.json``), so
+    resuming and reusing work alike; a point whose result is current is
+    reused, a point that fails is recorded and the others go on. Points
+    that turn out not to share one structure (:func:`batch_key` is a
+    screen) run one by one. Each computed point's ``seconds`` is its share
+    of the batch's time.
+    """
+    from octoarm.experiments.common import code_version
+    from octoarm.io.config import parse_config
+    from octoarm.runtime import Float64Required
+
+    tasks = tuple(tasks)
+    if len(tasks) == 1 or len({t.run for t in tasks}) > 1 or tasks[0].run not in BATCHABLE:
+        return [run_point(t) for t in tasks]
+    start = time.perf_counter()
+    outcomes: dict[int, PointOutcome] = {}
+    pending = []
+    for task in tasks:
+        Path(task.folder).mkdir(parents=True, exist_ok=True)
+        try:
+            cfg = parse_config(task.config)
+            if not task.recompute and _is_current(task, cfg):
+                outcomes[task.index] = run_point(task)  # reused as run alone
+                continue
+        except Exception:  # noqa: BLE001 - run alone, it records its own failure
+            outcomes[task.index] = run_point(task)
+            continue
+        pending.append((task, cfg))
+    if len(pending) == 1:
+        outcomes[pending[0][0].index] = run_point(pending[0][0])
+        pending = []
+    datasets: list = []
+    if pending:
+        cfgs = [cfg for _, cfg in pending]
+        try:
+            if tasks[0].run == SIMULATE:
+                datasets = _simulate_datasets(cfgs, progress=False)
+            else:
+                from octoarm.experiments.reaching import reaching_datasets
+
+                datasets = reaching_datasets(cfgs, progress=False)
+        except Float64Required:
+            raise
+        except ValueError as err:
+            if "cannot share a batch" not in str(err):
+                raise
+            for task, _ in pending:  # not one structure after all: one by one
+                outcomes[task.index] = run_point(task)
+            pending = []
+    share = (time.perf_counter() - start) / max(len(pending), 1)
+    for (task, cfg), ds in zip(pending, datasets):
+        try:
+            if isinstance(ds, Exception):
+                raise ds
+            path = _result_path(task)
+            if task.run == SIMULATE:
+                from octoarm.experiments.common import reuse_or_compute
+
+                reuse_or_compute(path, cfg.to_dict(), lambda ds=ds: ds, recompute=True)
+            else:
+                from octoarm.experiments.common import run_study
+                from octoarm.experiments.registry import get_study
+
+                path = run_study(get_study(task.run), task.folder, config=cfg, recompute=True,
+                                 progress=False, figures=False, dataset=ds).dataset_path
+            outcome = PointOutcome(task.index, COMPUTED, path.name, seconds=share,
+                                   code_version=code_version())
+        except Float64Required:
+            raise
+        except Exception as err:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
+            outcome = _failure(task, err, share)
+        outcomes[task.index] = _record(task, outcome)
+    return [outcomes[t.index] for t in tasks]
 
 
 def read_outcome(out: Path, point: Point) -> dict[str, Any] | None:
@@ -217,32 +424,44 @@ def _progress(futures: Iterable, total: int, show: bool):
 
 def execute(sweep: Sweep, out: str | os.PathLike[str],
             executor: concurrent.futures.Executor | None = None, *, points: list[Point] | None = None,
-            recompute: bool = False, progress: bool = True) -> dict[int, PointOutcome]:
+            recompute: bool = False, progress: bool = True,
+            batch_size: int | None = None) -> dict[int, PointOutcome]:
     """Run ``points`` (default: every point) of ``sweep`` on ``executor``; index -> outcome.
 
-    A point whose future raises (a worker lost more often than the
-    scheduler retries, ``KilledWorker``) is recorded as failed with that
-    message; only :class:`~octoarm.runtime.Float64Required` propagates.
+    ``batch_size``: None runs every point as its own task; an integer
+    groups the points that differ only in numbers into ``vmap``-ed batches
+    of at most that many (:func:`batches`), one task each (:func:`run_batch`).
+    A task whose future raises (a worker lost more often than the
+    scheduler retries, ``KilledWorker``) has its points recorded as failed
+    with that message; only :class:`~octoarm.runtime.Float64Required` propagates.
     """
     from octoarm.runtime import Float64Required
 
     out = Path(out)
     executor = executor if executor is not None else SerialExecutor()
     points = list(sweep.points) if points is None else points
+    units = [[p] for p in points] if batch_size is None else batches(points, batch_size)
     futures = {}
-    for p in points:
-        task = PointTask(p.index, p.run, p.config.to_dict(), str(point_folder(out, p)), recompute)
-        futures[executor.submit(run_point, task)] = p
+    for unit in units:
+        tasks = tuple(PointTask(p.index, p.run, p.config.to_dict(), str(point_folder(out, p)),
+                                recompute) for p in unit)
+        if len(tasks) == 1:
+            futures[executor.submit(run_point, tasks[0])] = unit
+        else:
+            futures[executor.submit(run_batch, tasks)] = unit
     outcomes: dict[int, PointOutcome] = {}
     for future in _progress(futures, len(futures), progress):
-        p = futures[future]
+        unit = futures[future]
         try:
-            outcomes[p.index] = future.result()
+            got = future.result()
+            for o in (got if isinstance(got, list) else [got]):
+                outcomes[o.index] = o
         except Float64Required:
             raise
-        except Exception as err:  # noqa: BLE001 - the point is lost, the sweep goes on
+        except Exception as err:  # noqa: BLE001 - the points are lost, the sweep goes on
             message = " ".join(f"{type(err).__name__}: {err}".split())
-            outcomes[p.index] = PointOutcome(p.index, FAILED, error=message)
+            for p in unit:
+                outcomes[p.index] = PointOutcome(p.index, FAILED, error=message)
     return outcomes
 
 
@@ -275,6 +494,7 @@ def run_sweep(
     progress: bool = True,
     figures: bool = True,
     zarr: bool = False,
+    batch_size: int | None = None,
 ) -> SweepResult:
     """Run ``sweep`` into ``out``: the missing points, then ``sweep.nc``, the summary and figures.
 
@@ -284,7 +504,9 @@ def run_sweep(
     ``recompute``: rerun every point (each still reuses nothing).
     ``retry_failed``: rerun the points recorded as failed by this code (by
     default a failure is kept: the same configuration fails alike).
-    ``zarr``: also write ``sweep.zarr``. Returns a :class:`SweepResult`; the
+    ``zarr``: also write ``sweep.zarr``. ``batch_size``: run the points that
+    differ only in numbers as ``vmap``-ed batches of at most this many, one
+    per task (None: every point its own task; see :func:`execute`). Returns a :class:`SweepResult`; the
     summary (``sweep_summary.json``) says how many points failed and why.
     """
     from octoarm.sweeps.combine import combine, summary_figures, write_combined
@@ -297,7 +519,7 @@ def run_sweep(
         if callable(executor) and not isinstance(executor, concurrent.futures.Executor):
             executor = executor()
         outcomes = execute(sweep, out, executor, points=todo, recompute=recompute,
-                           progress=progress)
+                           progress=progress, batch_size=batch_size)
     every = tuple(outcomes.get(p.index) or _recorded(out, p) for p in sweep.points)
     summary = summarise(every, len(todo))
     ds = combine(sweep, out)
@@ -308,6 +530,6 @@ def run_sweep(
     return SweepResult(every, len(todo), path, summary, figs)
 
 
-__all__ = ["COMPUTED", "FAILED", "PointOutcome", "PointTask", "REUSED", "SerialExecutor",
-           "SweepResult", "execute", "pending_points", "point_folder", "run_point", "run_sweep",
-           "summarise"]
+__all__ = ["BATCHABLE", "COMPUTED", "FAILED", "PointOutcome", "PointTask", "REUSED",
+           "SerialExecutor", "SweepResult", "batch_key", "batches", "execute", "pending_points",
+           "point_folder", "run_batch", "run_point", "run_sweep", "summarise"]

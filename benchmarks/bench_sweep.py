@@ -1,0 +1,154 @@
+"""Sweep benchmark: one 16-point reaching sweep serial, on a 2-worker LocalCluster, and batched.
+
+Run: ``.venv/bin/python benchmarks/bench_sweep.py [--segments 3] [--duration 0.2]`` (``make bench``).
+
+The sweep: the reaching study (its simulation and probe map at every probe
+time and site) of a small arm over 4 wave travel times x 4 tip widths,
+with the same structure in every point, so that they can share a ``vmap``-ed
+batch. Each mode first runs a warm-up sweep of the same shape with other
+numbers (its compilation, and on the cluster the workers' start and their
+compilation or loading from the shared compile cache, is timed apart), then
+the timed sweep into a fresh folder (every point computed and written, the
+combined dataset written; no figures). Modes, all in this one run:
+
+1. serial: ``octoarm sweep --serial`` (every point in this process, one after another);
+2. cluster: a ``distributed.LocalCluster`` of 2 worker processes, one point per task;
+3. batch: one ``vmap``-ed batch of 16 points in this process (``--batch 16``);
+4. cluster + batch: 2 batches of 8 on the 2 workers (``--batch 8``).
+
+Prints the machine, the load average before and after each mode, and a
+Markdown table of points per minute and the ratio to serial; checks that
+every mode's combined dataset equals the serial one (largest relative
+difference of ``K``); writes ``benchmarks/results/sweep.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import xarray as xr
+
+import octoarm
+
+octoarm.enable_x64()
+from octoarm.sweeps.engine import run_sweep
+from octoarm.sweeps.spec import parse_sweep
+
+QUANTITIES = ["K", "tangential_stiffness", "perpendicular_stiffness", "size"]
+
+
+def sweep_of(segments: int, duration_s: float, travel_times, tip_widths):
+    """The reaching sweep of a small arm: (travel time) x (tip width), its probe map at 5 times."""
+    length = 0.012 * segments
+    base = {
+        "arm.n_segments": segments, "arm.length_m": length, "arm.width_base_m": 0.012,
+        "arm.width_tip_m": 0.008, "initial.straight_length_m": 0.010,
+        "initial.bend_angle_deg": 90.0, "initial.radius_m": 0.02,
+        "simulation.duration_s": duration_s, "simulation.rtol": 1e-4,
+        "study.reaching.probe_dt_s": duration_s / 4, "study.reaching.figure1_time_s": 0.0,
+    }
+    return parse_sweep({"base": {"run": "reaching", "set": base},
+                        "axes": {"activation.travel_time_s": list(travel_times),
+                                 "arm.width_tip_m": list(tip_widths)},
+                        "summary": {"quantities": QUANTITIES}})
+
+
+def load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def timed(label, sweep, warm, folder: Path, executor=None, batch_size=None):
+    """Warm up on ``warm``, then time ``sweep``; returns the row."""
+    load_before = load()
+    t0 = time.perf_counter()
+    run_sweep(warm, folder / f"{label}-warm", executor, progress=False, figures=False,
+              batch_size=batch_size)
+    warm_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = run_sweep(sweep, folder / label, executor, progress=False, figures=False,
+                       batch_size=batch_size)
+    wall = time.perf_counter() - t0
+    assert result.summary["computed"] == len(sweep.points), result.summary
+    row = {"mode": label, "points": len(sweep.points), "wall_s": wall,
+           "points_per_minute": 60.0 * len(sweep.points) / wall, "warm_up_s": warm_s,
+           "load_before": load_before, "load_after": load()}
+    print(f"{label}: {wall:.1f} s ({row['points_per_minute']:.1f} points/min), warm-up "
+          f"{warm_s:.1f} s; load {row['load_before']} -> {row['load_after']}", flush=True)
+    return row, result.dataset_path
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--segments", type=int, default=3, help="arm segments (default 3)")
+    parser.add_argument("--duration", type=float, default=0.2, help="reach duration, s")
+    parser.add_argument("--no-cluster-batch", action="store_true",
+                        help="skip mode 4 (2 batches of 8 on the cluster)")
+    args = parser.parse_args()
+    print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
+          f"{os.cpu_count()} cores; load average {load()}", flush=True)
+    sweep = sweep_of(args.segments, args.duration, [0.1, 0.2, 0.3, 0.4],
+                     [0.005, 0.006, 0.007, 0.008])
+    warm = sweep_of(args.segments, args.duration, [0.15, 0.25, 0.35, 0.45],
+                    [0.0055, 0.0065, 0.0075, 0.0085])
+    print(f"sweep: the reaching study of a {args.segments}-segment arm over {args.duration} s, "
+          f"16 points (4 travel times x 4 tip widths)", flush=True)
+    folder = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+    cache = folder / "jax_cache"
+    octoarm.enable_compile_cache(cache)
+    rows, paths = [], {}
+    try:
+        row, paths["serial"] = timed("serial", sweep, warm, folder)
+        rows.append(row)
+        row, paths["batch"] = timed("batch", sweep, warm, folder, batch_size=16)
+        rows.append(row)
+        from octoarm.sweeps.cluster import close, local_client
+
+        t0 = time.perf_counter()
+        client = local_client(2, compile_cache=cache)
+        start_s = time.perf_counter() - t0
+        try:
+            executor = client.get_executor()
+            row, paths["cluster"] = timed("cluster", sweep, warm, folder, executor)
+            row["cluster_start_s"] = start_s
+            rows.append(row)
+            if not args.no_cluster_batch:
+                row, paths["cluster+batch"] = timed("cluster+batch", sweep, warm, folder,
+                                                    executor, batch_size=8)
+                rows.append(row)
+        finally:
+            close(client)
+        ref = xr.open_dataset(paths["serial"], engine="h5netcdf").load()
+        for row in rows:
+            ds = xr.open_dataset(paths[row["mode"]], engine="h5netcdf").load()
+            row["K_max_relative_difference_to_serial"] = float(
+                np.max(np.abs(ds["K"].values - ref["K"].values)) / np.max(np.abs(ref["K"].values)))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    serial = rows[0]["points_per_minute"]
+    for row in rows:
+        row["ratio_to_serial"] = row["points_per_minute"] / serial
+    print("\n| mode | wall (s) | points/min | ratio to serial | warm-up (s) | K vs serial | load before -> after |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['mode']} | {r['wall_s']:.1f} | {r['points_per_minute']:.1f} | "
+              f"{r['ratio_to_serial']:.2f} | {r['warm_up_s']:.1f} | "
+              f"{r['K_max_relative_difference_to_serial']:.1e} | {r['load_before']} -> "
+              f"{r['load_after']} |")
+    out = Path(__file__).parent / "results"
+    out.mkdir(exist_ok=True)
+    payload = {"segments": args.segments, "duration_s": args.duration,
+               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "rows": rows}
+    (out / "sweep.json").write_text(json.dumps(payload, indent=2))
+
+
+if __name__ == "__main__":
+    main()
