@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
 	$(PY) benchmarks/bench_probes.py
 	$(PY) benchmarks/bench_limits.py
+	$(PY) benchmarks/bench_sweep.py
 
 clean:
 	rm -rf $(VENV) $(NEWEST_VENV) out docs/_build docs/tutorials/_pages

@@ -394,9 +394,10 @@ def measure_stiffness_batch(
     if len(lengths) != 1:
         raise ValueError(f"every model needs the same number of probe times, got {sorted(lengths)}")
     (n_t,) = lengths
-    models_b = stack(models, "model")
-    states_b = stack(states, "model's states")
-    acts_b = stack(activations, "model's activations")
+    # NumPy leaves: a chunk's pairs are gathered on the host, not by one dispatch per leaf
+    models_b = jax.tree_util.tree_map(np.asarray, stack(models, "model"))
+    states_b = jax.tree_util.tree_map(np.asarray, stack(states, "model's states"))
+    acts_b = jax.tree_util.tree_map(np.asarray, stack(activations, "model's activations"))
     sites_j = jnp.asarray(sites_np)
     forces = settings.force_n * probe_directions(settings.n_directions)
     dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
@@ -409,7 +410,7 @@ def measure_stiffness_batch(
           one_lapack_thread()):
         for start in range(0, n_pairs, p_chunk):
             idx = np.arange(start, start + p_chunk).clip(max=n_pairs - 1)
-            member, time = jnp.asarray(idx // n_t), jnp.asarray(idx % n_t)
+            member, time = idx // n_t, idx % n_t
             res = _probe_pairs(
                 take(models_b, member),
                 jax.tree_util.tree_map(lambda a: a[member, time], states_b),
