@@ -1,9 +1,18 @@
 """Test configuration: 64-bit floats and strict dtype promotion, as STYLE.md asks; shared fixtures."""
 
+import os
+import tempfile
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+# The command line keeps compiled kernels in the user cache folder (platformdirs, so
+# XDG_CACHE_HOME on Linux). The tests get a fresh one, shared by their subprocesses: they
+# must neither read kernels another program left in the user's cache (a stale or foreign
+# entry made deserialisation segfault here) nor fill it.
+os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="octoarm-tests-cache-")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
