@@ -71,6 +71,7 @@ from octoarm.stiffness.probe import (
     ProbeSettings,
     ProbeUnstable,
     StiffnessField,
+    check_sites,
     probe_directions,
     stiffness_field,
 )
@@ -154,19 +155,6 @@ class SerialExecutor(cf.Executor):
         return future
 
 
-def check_host_sites(model: HostProbeable, sites) -> np.ndarray:
-    """Validate site indices (integers in 0..n_sites-1); return them as an int array."""
-    sites_np = np.asarray(sites).reshape(-1)
-    if sites_np.size == 0:
-        raise ValueError("no probe sites requested")
-    if not np.issubdtype(sites_np.dtype, np.integer):
-        raise ValueError(f"probe sites must be integers, got {sites_np!r}")
-    bad = sites_np[(sites_np < 0) | (sites_np >= model.n_sites)]
-    if bad.size:
-        raise ValueError(f"probe site {int(bad[0])} does not exist: sites are 0..{model.n_sites - 1}")
-    return sites_np.astype(np.int64)
-
-
 def unpushed_task(model: HostProbeable, state, activation, sites: tuple[int, ...], duration_s: float):
     """One time's unpushed run: (x_unp, F_unp, point0, tangent0), each (S, 2)."""
     end = model.run(state, activation, None, duration_s)
@@ -227,7 +215,7 @@ def probe_host(
         raise ValueError(f"{len(states)} states but {len(activations)} activations: one each per time")
     if not states:
         raise ValueError("no probe times: states is empty")
-    sites_np = check_host_sites(model, sites)
+    sites_np = check_sites(model, sites)
     site_tuple = tuple(int(s) for s in sites_np)
     forces = np.asarray(settings.force_n * probe_directions(settings.n_directions))
     duration = float(settings.interval_s)
@@ -364,7 +352,7 @@ def host_relaxed_limit(
     if len(states) != len(activations) or not states:
         raise ValueError(f"need one activation per state, got {len(states)} states and "
                          f"{len(activations)} activations")
-    sites_t = tuple(int(s) for s in check_host_sites(model, sites))
+    sites_t = tuple(int(s) for s in check_sites(model, sites))
     outs = [_relaxed_one(model, model, st, act, sites_t, step, rcond)
             for st, act in zip(states, activations)]
     k, comp, sing, stable, lam, h_anti, k_anti, eq_res = (
