@@ -24,6 +24,7 @@ from octoarm.experiments.probe_interval import site_indices
 from octoarm.experiments.registry import get_study
 from octoarm.io.config import ConfigError, build_run, parse_config
 from octoarm.io.netcdf import write_dataset
+from tiny import TINY_REACH_TOML
 
 ARM = """
 [arm]
@@ -33,19 +34,7 @@ length_m = 0.036
 width_base_m = 0.012
 width_tip_m = 0.008
 """
-REACH = ARM + """
-[initial]
-posture = "bent"
-straight_length_m = 0.012
-radius_m = 0.02
-bend_angle_deg = 30.0
-[activation]
-kind = "wave"
-travel_time_s = 0.2
-[simulation]
-duration_s = 0.3
-output_dt_s = 0.1
-"""
+REACH = TINY_REACH_TOML  # the same 3-segment arm, bent, under a 0.2 s wave
 BEND = ARM + """
 [initial]
 posture = "straight"
