@@ -18,6 +18,23 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+@pytest.fixture(autouse=True)
+def _compile_cache_stays_off():
+    """Turn the persistent compile cache off again after a test that turned it on.
+
+    The command line, called in this process, turns JAX's cache on for the whole
+    process; kept on, later tests serialised their kernels into it, and one
+    (the sharded small-force limit) made ``executable.serialize()`` segfault in a
+    full run. Tests that want the cache (the cluster's workers) turn it on themselves.
+    """
+    yield
+    if jax.config.jax_compilation_cache_dir is not None:
+        from jax.experimental.compilation_cache import compilation_cache
+
+        jax.config.update("jax_compilation_cache_dir", None)
+        compilation_cache.reset_cache()
+
+
 def _random_arm_state(params, seed, position_noise_m=2e-4):
     """A perturbed, moving, activated and loaded arm state: (pos m, vel m/s, activations, load N).
 

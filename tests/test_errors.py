@@ -696,3 +696,20 @@ def test_a_bent_radius_inside_the_width_between_boundaries_is_refused():
         bent_state(params, BentPosture(straight_length_m=0.0201, radius_m=0.001,
                                        bend_angle_deg=90.0))
     bent_state(params, BentPosture(straight_length_m=0.0201, radius_m=0.01, bend_angle_deg=90.0))
+
+
+def test_an_interruption_inside_an_unraisable_callback_prints_nothing():
+    """A signal that lands in a weakref callback or ``__del__`` is dropped silently (the
+    watchdog then ends the command with its one line); any other unraisable error is passed on."""
+    from types import SimpleNamespace
+
+    from octoarm.cli import Interrupted, _quiet_interrupts
+
+    seen = []
+    hook = _quiet_interrupts(seen.append)
+    for exc_type in (KeyboardInterrupt, Interrupted):
+        hook(SimpleNamespace(exc_type=exc_type, exc_value=exc_type(), object=None))
+    assert seen == []
+    other = SimpleNamespace(exc_type=ValueError, exc_value=ValueError("x"), object=None)
+    hook(other)
+    assert seen == [other]

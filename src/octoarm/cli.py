@@ -593,6 +593,22 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
+def _quiet_interrupts(previous_hook):
+    """An ``sys.unraisablehook`` that drops interruptions and passes on everything else.
+
+    A signal that arrives while Python runs a callback whose exceptions cannot
+    propagate (a weakref callback, ``__del__``) would otherwise print "Exception
+    ignored ... Traceback" and the command would go on; dropped, the watchdog
+    ends the command within :data:`INTERRUPT_GRACE_S` with the one-line message.
+    """
+    def hook(unraisable):
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            return
+        previous_hook(unraisable)
+
+    return hook
+
+
 def _end_process(code: int) -> None:
     """End this process now with status ``code``, after its exit handlers (at most 2 s).
 
@@ -694,6 +710,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # SIGTERM stops as cleanly as Ctrl-C (only the main thread may set handlers)
         previous = signal.signal(signal.SIGTERM, _raise_interrupted)
         watchdog = _InterruptWatchdog(args.command_name)
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_interrupts(previous_hook)
     try:
         _check_config_first(args)  # a malformed configuration is refused before JAX loads
         from octoarm.runtime import configure_process, default_compile_cache
@@ -718,6 +736,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _end_process(code)
         return code
     finally:
+        sys.unraisablehook = previous_hook
         if watchdog is not None:
             watchdog.close()
         if previous is not None:
