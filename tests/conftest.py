@@ -18,14 +18,30 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _compiled_kernels_freed_after_each_module():
+    """Free JAX's compiled kernels after each test module.
+
+    Each kept kernel holds memory mappings (LLVM's code and data): 7,700 after the
+    first 25 of the suite's 540 tests. Kept for the whole run they near Linux's limit
+    on a process's mappings (``vm.max_map_count``, 65530 here), and a full run
+    segfaulted in a late compilation or kernel serialisation (in CI, and here twice).
+    Modules share few kernels, so little is compiled twice.
+    """
+    yield
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
+
+
 @pytest.fixture(autouse=True)
 def _compile_cache_stays_off():
     """Turn the persistent compile cache off again after a test that turned it on.
 
     The command line, called in this process, turns JAX's cache on for the whole
-    process; kept on, later tests serialised their kernels into it, and one
-    (the sharded small-force limit) made ``executable.serialize()`` segfault in a
-    full run. Tests that want the cache (the cluster's workers) turn it on themselves.
+    process; kept on, every later test would write its kernels into it (time, disk,
+    and more memory mappings). Tests that want the cache turn it on themselves.
     """
     yield
     if jax.config.jax_compilation_cache_dir is not None:
