@@ -48,6 +48,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import h5netcdf
 import numpy as np
 import tomli_w
 import xarray as xr
@@ -465,11 +466,15 @@ def write_dataset(
     # In memory, xarray must not take a Dask-distributed lock named after a BytesIO (inside a
     # sweep's worker it would): the synchronous scheduler gives it a plain threading lock.
     with _local_locks():
-        # the checksum of the values as a reader decodes them (declared fill values become NaN)
-        decoded = xr.load_dataset(io.BytesIO(prepared.to_netcdf(engine="h5netcdf")),
-                                  engine="h5netcdf")
-        prepared.attrs[CHECKSUM_ATTR] = data_checksum(decoded)
-        encoded = prepared.to_netcdf(engine="h5netcdf")
+        # the checksum of the values as a reader decodes them (declared fill values become NaN),
+        # added to the encoded file in place: encoding again would double the cost (per-variable
+        # HDF5 overhead, about 10 ms a variable, is most of a small result's write)
+        buffer = io.BytesIO(prepared.to_netcdf(engine="h5netcdf"))
+        decoded = xr.load_dataset(buffer, engine="h5netcdf")
+        buffer.seek(0)
+        with h5netcdf.File(buffer, "r+") as encoded_file:
+            encoded_file.attrs[CHECKSUM_ATTR] = data_checksum(decoded)
+        encoded = buffer.getvalue()
     with atomic_path(path) as tmp:
         tmp.write_bytes(encoded)
     return path
