@@ -194,6 +194,22 @@ def test_declared_missing_values_pass_the_check_but_inf_does_not(tmp_path: Path)
         netcdf.write_dataset(ds.assign(undeclared=("time", arc)), tmp_path / "nan.nc")
 
 
+def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Path) -> None:
+    """The written dataset, returned without reading the file back, is the one a reader loads:
+    values, declared fill values decoded to NaN, attributes, configuration and checksum."""
+    from octoarm.io.results import read_result
+
+    ds = _dataset().assign(
+        bend_arc_position=("time", np.array([np.nan, 0.01, 0.02, np.nan]),
+                           {"units": "m", "_FillValue": np.nan}),
+        bend_site=("time", np.array([-1, 0, 1, -1]), {"units": "1", "_FillValue": -1}),
+    )
+    returned = netcdf.write_and_load(ds, tmp_path / "run.nc", CONFIG)
+    read = read_result(tmp_path / "run.nc")
+    xr.testing.assert_identical(returned, read)
+    assert returned.attrs[netcdf.CHECKSUM_ATTR] == netcdf.data_checksum(read)
+
+
 def test_every_file_gets_the_cf_global_attributes(tmp_path: Path) -> None:
     from octoarm.io.cf import CONVENTIONS
 

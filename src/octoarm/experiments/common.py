@@ -47,7 +47,7 @@ from octoarm.io.config import (
 )
 from octoarm.experiments.registry import StudyEntry
 from octoarm.io.errors import ResultError
-from octoarm.io.netcdf import read_config, write_dataset
+from octoarm.io.netcdf import read_config, write_and_load
 from octoarm.io.results import check_output_folder, read_result
 
 log = logging.getLogger(__name__)
@@ -312,8 +312,8 @@ def reuse_or_compute(path: Path, config: Mapping[str, Any], compute, *, recomput
     if title is not None:
         ds.attrs.setdefault("title", title)
     allowed = allow_nonfinite(ds) if allow_nonfinite is not None else ()
-    write_dataset(ds, path, keyed, allow_nonfinite=allowed)
-    return read_result(path), False
+    # the dataset as a later reuse reads it (its fill values, attributes), without the reading
+    return write_and_load(ds, path, keyed, allow_nonfinite=allowed), False
 
 
 def write_summary(out_dir: Path, name: str, summary: Mapping[str, Any],

@@ -459,6 +459,35 @@ def write_dataset(
         TypeError: the configuration holds a value TOML cannot store.
     """
     path = Path(path)
+    encoded, _ = _encode(ds, config, allow_nonfinite)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(encoded)
+    return path
+
+
+def write_and_load(
+    ds: xr.Dataset,
+    path: str | os.PathLike[str],
+    config: Mapping[str, Any] | None = None,
+    *,
+    allow_nonfinite: Iterable[str] = (),
+) -> xr.Dataset:
+    """:func:`write_dataset`, returning the dataset as :func:`read_dataset` would load it.
+
+    The encoded file is decoded in memory once anyway (for its checksum), so
+    the caller gets the written values, fill values and attributes without
+    reading the file back (on a small result, reading is most of the cost).
+    Same arguments and errors as :func:`write_dataset`.
+    """
+    encoded, decoded = _encode(ds, config, allow_nonfinite)
+    with atomic_path(Path(path)) as tmp:
+        tmp.write_bytes(encoded)
+    return decoded
+
+
+def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
+            allow_nonfinite: Iterable[str]) -> tuple[bytes, xr.Dataset]:
+    """Check and encode ``ds`` as netCDF4 bytes: ``(the bytes, the dataset they decode to)``."""
     check_finite(ds, allow_nonfinite)
     prepared = prepare_dataset(ds, config)
     # Encoded in memory, then written with plain file I/O: a full disk is then a clean OSError,
@@ -471,13 +500,12 @@ def write_dataset(
         # HDF5 overhead, about 10 ms a variable, is most of a small result's write)
         buffer = io.BytesIO(prepared.to_netcdf(engine="h5netcdf"))
         decoded = xr.load_dataset(buffer, engine="h5netcdf")
+        checksum = data_checksum(decoded)
         buffer.seek(0)
         with h5netcdf.File(buffer, "r+") as encoded_file:
-            encoded_file.attrs[CHECKSUM_ATTR] = data_checksum(decoded)
-        encoded = buffer.getvalue()
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(encoded)
-    return path
+            encoded_file.attrs[CHECKSUM_ATTR] = checksum
+    decoded.attrs[CHECKSUM_ATTR] = checksum
+    return buffer.getvalue(), decoded
 
 
 def read_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
@@ -521,6 +549,7 @@ __all__ = [
     "CHECKSUM_ATTR",
     "TMP_MARK",
     "data_checksum",
+    "write_and_load",
     "GIT_TIMEOUT_S",
     "NONE_TEXT",
     "RESULT_FILE_MODE",
