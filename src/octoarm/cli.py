@@ -257,6 +257,62 @@ def _add_common_study_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recompute", action="store_true",
                         help="recompute even if the result in DIR is current")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument("--ensemble", type=_ensemble_size, default=1, metavar="N",
+                        help="run N members whose initial nodes are perturbed (--perturbation) "
+                             "and give every row as its median and 5-95 %% range over them, "
+                             "with a verdict only where all members agree (default 1: one "
+                             "unperturbed run)")
+    parser.add_argument("--perturbation", type=_perturbation_level, default=None,
+                        metavar="LEVEL",
+                        help="the ensemble's perturbation of the initial nodes, relative to the "
+                             "arm's length (default 1e-12, rounding level; at most 1e-3; 5e-6 is "
+                             "about 1 um on the 0.24 m arm)")
+    parser.add_argument("--ensemble-seed", type=_seed, default=0, metavar="S",
+                        help="member i is perturbed with seed S + i (default 0)")
+
+
+def _ensemble_size(text: str) -> int:
+    """``--ensemble``: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1 or str(value) != text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: the number of members must be a whole "
+                                         "number >= 1 (1: a single unperturbed run)")
+    return value
+
+
+def _perturbation_level(text: str) -> float:
+    """``--perturbation``: a number from 0 to MAX_PERTURBATION_RELATIVE."""
+    import math
+
+    from octoarm.io.config import MAX_PERTURBATION_RELATIVE
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 <= value <= MAX_PERTURBATION_RELATIVE):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: the perturbation level must be a number from 0 to "
+            f"{MAX_PERTURBATION_RELATIVE:g} (relative to the arm's length; 1e-12 is rounding level)")
+    return value
+
+
+def _seed(text: str) -> int:
+    """``--ensemble-seed``: a whole number >= 0."""
+    if not text.strip().isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r}: the seed must be a whole number >= 0")
+    return int(text)
+
+
+def _ensemble_of(args: argparse.Namespace) -> dict[str, object]:
+    """The ensemble keywords of :func:`~octoarm.experiments.ensemble.run_ensemble` from ``args``."""
+    from octoarm.experiments.ensemble import DEFAULT_RELATIVE
+
+    level = DEFAULT_RELATIVE if args.perturbation is None else args.perturbation
+    return {"members": args.ensemble, "relative": level, "seed": args.ensemble_seed}
 
 
 def _study_arguments(entry: StudyEntry) -> Callable[[argparse.ArgumentParser], None]:
@@ -286,13 +342,13 @@ def _overrides(args: argparse.Namespace) -> dict[str, object]:
 
 def _study_runner(entry: StudyEntry) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        from octoarm.experiments.common import run_study
+        from octoarm.experiments.ensemble import run_ensemble
         from octoarm.experiments.registry import get_study
 
-        output = run_study(
-            get_study(entry.name), args.output, config=args.config, quick=args.quick,
-            overrides=_overrides(args), recompute=args.recompute, progress=not args.no_progress,
-            figures=not args.no_figures,
+        output = run_ensemble(  # with --ensemble 1 (the default): run_study itself
+            get_study(entry.name), args.output, **_ensemble_of(args), config=args.config,
+            quick=args.quick, overrides=_overrides(args), recompute=args.recompute,
+            progress=not args.no_progress, figures=not args.no_figures,
             reaching_dataset=getattr(args, "reaching_dataset", None),
         )
         state = "reused" if output.reused else "wrote"
@@ -336,7 +392,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
     reproduce(args.output, quick=args.quick, recompute=args.recompute,
               progress=not args.no_progress, studies=args.studies, workers=args.workers,
-              config=args.config)
+              config=args.config, ensemble=_ensemble_of(args))
     return EXIT_OK
 
 

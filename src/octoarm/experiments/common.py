@@ -68,6 +68,11 @@ class Comparison:
     ``agrees``: whether ours agrees with the paper's claim (None: no claim to test).
     ``explanation``: where they differ, by how much and the documented model
     choice that most plausibly explains it; empty when they agree.
+
+    A row of an ensemble (:mod:`octoarm.experiments.ensemble`) also has
+    ``members`` (more than 1), ``value`` the median over them, ``low`` and
+    ``high`` the 5th and 95th percentiles, and ``undecided`` True (with
+    ``agrees`` None) where some members agree with the paper and some do not.
     """
 
     figure: str
@@ -77,14 +82,24 @@ class Comparison:
     value: float | None = None
     agrees: bool | None = None
     explanation: str = ""
+    low: float | None = None
+    high: float | None = None
+    members: int = 1
+    undecided: bool = False
 
     def __post_init__(self):
-        if self.value is not None and not math.isfinite(float(self.value)):
-            raise ValueError(f"Comparison {self.quantity!r}: value must be finite, got {self.value}")
+        for name in ("value", "low", "high"):
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(float(v)):
+                raise ValueError(f"Comparison {self.quantity!r}: {name} must be finite, got {v}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The row as a JSON-able dict."""
-        return dataclasses.asdict(self)
+        """The row as a JSON-able dict (a single run's without the ensemble's fields)."""
+        row = dataclasses.asdict(self)
+        if self.members == 1:
+            for name in ("low", "high", "members", "undecided"):
+                row.pop(name)
+        return row
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,7 +246,7 @@ def study_config(study: AbstractStudy, config: ConfigLike = None, *, quick: bool
 COMPUTING_CODE = ("model", "sim", "stiffness", "theory", "io", "batching.py", "runtime.py",
                   "experiments")
 #: Files inside COMPUTING_CODE that compute nothing a result holds.
-NOT_COMPUTING = ("experiments/reproduce.py", "experiments/registry.py")
+NOT_COMPUTING = ("experiments/reproduce.py", "experiments/registry.py", "experiments/ensemble.py")
 
 
 def code_version(root: Path | None = None) -> str:

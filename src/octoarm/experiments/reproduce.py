@@ -121,11 +121,21 @@ def stop_pool(pool) -> None:
 
 
 def _run_timed(name: str, out: Path, config, quick: bool, recompute: bool, progress: bool,
-               reaching):
-    """Run study ``name`` (in either process); return (output, wall time s)."""
+               reaching, ensemble=None):
+    """Run study ``name`` (in either process); return (output, wall time s).
+
+    ``ensemble``: :func:`~octoarm.experiments.ensemble.run_ensemble`'s keywords (members,
+    relative, seed); with more than one member each member reads its own reach, not ``reaching``.
+    """
     start = time.perf_counter()
-    res = run_study(get_study(name), out, config=config, quick=quick, recompute=recompute,
-                    progress=progress, reaching_dataset=reaching, figures=True)
+    if ensemble and ensemble.get("members", 1) > 1:
+        from octoarm.experiments.ensemble import run_ensemble
+
+        res = run_ensemble(get_study(name), out, **ensemble, config=config, quick=quick,
+                           recompute=recompute, progress=progress, figures=True)
+    else:
+        res = run_study(get_study(name), out, config=config, quick=quick, recompute=recompute,
+                        progress=progress, reaching_dataset=reaching, figures=True)
     return res, time.perf_counter() - start
 
 
@@ -137,7 +147,8 @@ def _warm_up(config, quick: bool) -> None:
 
 def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress: bool = True,
               studies: tuple[str, ...] | None = None, workers: int = 2,
-              config: ConfigLike = None) -> dict[str, StudyOutput]:
+              config: ConfigLike = None,
+              ensemble: dict | None = None) -> dict[str, StudyOutput]:
     """Run (or reuse) every study into ``out_dir`` and write ``report.html``; return the outputs.
 
     ``studies``: names among the registry's (the report covers those run);
@@ -145,10 +156,17 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     1 runs every study in this process, one after the other; 2 runs the
     ``second_process`` studies in a second process (module docstring).
     ``config``: a configuration merged over every study's packaged one
-    (e.g. an arm of fewer segments). Wall times (s) per study are in
-    ``reproduce_summary.json``.
+    (e.g. an arm of fewer segments). ``ensemble``: ``{"members": N, "relative":
+    level, "seed": S}`` runs every study as an ensemble
+    (:func:`~octoarm.experiments.ensemble.run_ensemble`; default one
+    unperturbed run). Wall times (s) per study are in ``reproduce_summary.json``.
     """
+    from octoarm.experiments.ensemble import check_ensemble
     from octoarm.report.html import write_report
+
+    ensemble = dict(ensemble or {})
+    check_ensemble(ensemble.get("members", 1), ensemble.get("relative", 0.0))
+    members = ensemble.get("members", 1)
 
     if studies is None:
         studies = tuple(s.name for s in STUDIES if s.in_quick or not quick)
@@ -176,7 +194,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     def submit(name, reaching_path):
         log.info("[%d/%d] %s ... (second process)", number[name], total, name)
         futures[name] = pool.submit(_run_timed, name, out, config, quick, recompute, False,
-                                    reaching_path)
+                                    reaching_path, ensemble)
 
     def stop() -> str:
         """Stop the second process now and remove its unfinished writes; what finished.
@@ -197,7 +215,8 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
         try:
             warm_up = None
             reaching_study = get_study("reaching")
-            if pool is not None and "reaching" in studies and (recompute or not is_current(
+            if pool is not None and members == 1 and "reaching" in studies and (
+                    recompute or not is_current(
                     out / reaching_study.file_name,
                     reaching_study.identity(study_config(reaching_study, config, quick=quick),
                                             None))):
@@ -210,7 +229,8 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                     continue
                 log.info("[%d/%d] %s ...", number[name], total, name)
                 reaching = outputs["reaching"].dataset_path if "reaching" in outputs else None
-                res, seconds = _run_timed(name, out, config, quick, recompute, progress, reaching)
+                res, seconds = _run_timed(name, out, config, quick, recompute, progress, reaching,
+                                          ensemble)
                 done(name, res, seconds)
                 if name == "reaching":
                     for other in second:
@@ -234,6 +254,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     report = write_report(out / "report.html", outputs, quick=quick, wall_s=wall)
     payload = {
         "quick": bool(quick),
+        **({"ensemble": ensemble} if members > 1 else {}),
         "wall_s": wall,
         "studies": {n: {"dataset": str(o.dataset_path.name), "reused": o.reused,
                         "figures": {k: str(Path(p).name) for k, p in o.figures.items()},

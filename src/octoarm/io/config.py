@@ -49,6 +49,8 @@ Keys (units in the names; MODEL.md sections in parentheses)::
                    probe), force_split = "each" | "half", static_pressure_load =
                    "with_external" | "configuration_only" (STIFFNESS.md 1-2)
     [study.NAME]   the settings of study NAME (see each *StudyConfig below)
+    [perturbation] relative, seed: a seeded random displacement of the initial nodes
+                   (one member of an ensemble, octoarm.experiments.ensemble); absent: none
 """
 
 from __future__ import annotations
@@ -97,7 +99,7 @@ if typing.TYPE_CHECKING:
 GRID_RELATIVE_SLACK = 1e-9
 
 #: The simulation sections (what :func:`build_run` reads).
-SECTIONS = ("arm", "muscle", "initial", "activation", "simulation")
+SECTIONS = ("arm", "muscle", "initial", "activation", "simulation", "perturbation")
 #: Every top-level table of a configuration (``profile`` is applied before validation).
 ALL_SECTIONS = (*SECTIONS, "probe", "study")
 
@@ -303,6 +305,28 @@ class BentPostureConfig(_Table):
     radius_m: Positive = _POSTURE["radius_m"]
     bend_angle_deg: Number = _POSTURE["bend_angle_deg"]
     rotation_deg: Number = _POSTURE["rotation_deg"]
+
+
+#: The largest relative perturbation of the initial nodes: beyond it the displaced arm is no
+#: longer a small perturbation of its posture (its segment areas move by as much).
+MAX_PERTURBATION_RELATIVE = 1e-3
+
+
+class PerturbationConfig(_Table):
+    """``[perturbation]``: displace the initial nodes at random, for one member of an ensemble.
+
+    Every node but the base boundary's (boundaries 1..N, both sides, x and y)
+    moves by ``relative * arm.length_m * xi`` (m), ``xi`` standard normal
+    from NumPy's PCG64 seeded with ``seed``: the same seed gives the same
+    displacement on every machine. The velocities stay zero; the displaced
+    arm is off the area constraint by about ``relative``, which the
+    Baumgarte drift control (MODEL.md 7) removes. ``relative`` 1e-12 is
+    rounding level; 5e-6 is about 1 um on the 0.24 m reaching arm.
+    """
+
+    relative: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0,
+                                     le=MAX_PERTURBATION_RELATIVE)] = 0.0
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
 
 
 class WaveActivationConfig(_Table):
@@ -612,6 +636,7 @@ class Config(_Table):
     simulation: SimulationSettings = SimulationSettings()
     probe: ProbeConfig = ProbeConfig()
     study: StudyTables = StudyTables()
+    perturbation: PerturbationConfig | None = None
 
     @model_validator(mode="after")
     def _activation_size(self):
@@ -976,14 +1001,33 @@ def build_initial_state(cfg: Config, params: ArmParams) -> ArmState:
     from octoarm.model.posture import BentPosture, bent_state, straight_state
 
     if isinstance(cfg.initial, StraightPostureConfig):
-        return straight_state(params)
+        return perturbed_state(cfg, straight_state(params))
     posture = BentPosture(**_fields(cfg.initial, "posture"))
     try:
-        return bent_state(params, posture)
+        return perturbed_state(cfg, bent_state(params, posture))
     except ValueError as err:  # the posture names its field: BentPosture.radius_m = ...
         message = " ".join(str(err).split())
         raise ConfigError(message.replace("BentPosture.", "initial.", 1)
                           if message.startswith("BentPosture.") else f"initial: {message}") from None
+
+
+def perturbed_state(cfg: Config, state: ArmState) -> ArmState:
+    """``state`` with its nodes displaced as ``[perturbation]`` says (unchanged without it).
+
+    See :class:`PerturbationConfig`: boundaries 1..N move by
+    ``relative * arm.length_m`` (m) times a standard normal of ``seed``.
+    """
+    import jax.numpy as jnp
+
+    from octoarm.model.posture import ArmState
+
+    pert = cfg.perturbation
+    if pert is None or pert.relative == 0.0:
+        return state
+    positions = np.array(state.positions, dtype=np.float64)
+    xi = np.random.default_rng(pert.seed).standard_normal(positions[1:].shape)
+    positions[1:] += pert.relative * cfg.arm.length_m * xi
+    return ArmState(jnp.asarray(positions), state.velocities)
 
 
 def build_schedule(cfg: Config, params: ArmParams) -> ActivationSchedule:
@@ -1054,6 +1098,7 @@ def build_run(cfg: Config) -> tuple[ArmParams, ArmState, ActivationSchedule, np.
 
 __all__ = [
     "ALL_SECTIONS",
+    "MAX_PERTURBATION_RELATIVE",
     "PACKAGED_CONFIGS",
     "SECTIONS",
     "ArmConfig",
@@ -1068,6 +1113,7 @@ __all__ = [
     "HillMuscleConfig",
     "LinearLimitWhere",
     "LinearMuscleConfig",
+    "PerturbationConfig",
     "ProbeConfig",
     "ProbeIntervalStudyConfig",
     "ReachingStudyConfig",
@@ -1096,6 +1142,7 @@ __all__ = [
     "packaged_config",
     "packaged_config_path",
     "parse_config",
+    "perturbed_state",
     "read_toml",
     "resolve_reference",
 ]

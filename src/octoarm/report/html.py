@@ -52,6 +52,7 @@ figcaption{font-size:.92em;max-width:30%}
 table{border-collapse:collapse;width:100%;font-size:.88em}
 th,td{border:1px solid #ccc;padding:4px 6px;vertical-align:top;text-align:left}
 th{background:#f3f3f3} .yes{color:#1b7f1b;font-weight:bold} .no{color:#b00020;font-weight:bold}
+.undecided{color:#a06000;font-weight:bold}
 .note{background:#f8f8f0;padding:.6em 1em;border-left:4px solid #cc9}
 """
 
@@ -65,6 +66,29 @@ def _agree(value) -> str:
     if value is None:
         return "<td>-</td>"
     return '<td class="yes">yes</td>' if value else '<td class="no">no</td>'
+
+
+def _verdict(row) -> str:
+    """The "agrees" cell of a row: yes, no, "-" (no claim) or, for an ensemble, undecided."""
+    if getattr(row, "undecided", False):
+        return '<td class="undecided">undecided</td>'
+    return _agree(row.agrees)
+
+
+def _ensemble_note(outputs: Mapping[str, StudyOutput]) -> str:
+    """A paragraph on the ensemble the rows come from ("" for single runs)."""
+    runs = {name: o.summary["ensemble"] for name, o in outputs.items()
+            if isinstance(o.summary, Mapping) and "ensemble" in o.summary}
+    if not runs:
+        return ""
+    first = next(iter(runs.values()))
+    text = (f"Every row of {', '.join(runs)} is an ensemble of {first['members']} members whose "
+            f"initial nodes are perturbed by {first['perturbation_relative']:g} of the arm's "
+            f"length (seeds {first['seed']} to {first['seed'] + first['members'] - 1}): the value "
+            "is the median over the members, with the 5th to 95th percentile; a row agrees or "
+            "disagrees only where every member does, otherwise it is undecided. The figures are "
+            "member 0's.")
+    return f"<p class='note'><b>Ensemble.</b> {html.escape(text)}</p>"
 
 
 def _config_of(outputs: Mapping[str, StudyOutput], study: str, packaged: str):
@@ -183,6 +207,7 @@ def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = Fals
                     f"{f', {wall_s[n]:.0f} s' if n in wall_s else ''})" for n, o in outputs.items())
         + ".</p>",
         f"<p class='note'><b>Probe interval.</b> {_interval_note(outputs)}</p>",
+        *filter(None, [_ensemble_note(outputs)]),
         "<h2>Figures</h2>",
     ]
     for number, study, key, caption in PAPER_FIGURES:
@@ -210,7 +235,7 @@ def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = Fals
         for c in out.comparisons:
             parts.append(
                 f"<tr class='row'><td>{html.escape(c.figure)}</td><td>{html.escape(c.quantity)}</td>"
-                f"<td>{html.escape(c.paper)}</td><td>{html.escape(c.octoarm)}</td>{_agree(c.agrees)}"
+                f"<td>{html.escape(c.paper)}</td><td>{html.escape(c.octoarm)}</td>{_verdict(c)}"
                 f"<td>{html.escape(c.explanation)}</td></tr>"
             )
     parts.append("</table>")
