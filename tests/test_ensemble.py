@@ -182,3 +182,50 @@ def test_an_ensemble_refuses_a_shared_reach(tmp_path):
     with pytest.raises(ValueError, match="each member reads its own reach"):
         run_ensemble(get_study("theory"), tmp_path, 2, config=CONFIG,
                      reaching_dataset=tmp_path / "reaching.nc")
+
+
+REACH_TOML = """
+[arm]
+n_segments = 3
+length_m = 0.036
+width_base_m = 0.012
+width_tip_m = 0.008
+[initial]
+posture = "bent"
+straight_length_m = 0.010
+bend_angle_deg = 90.0
+radius_m = 0.02
+[simulation]
+duration_s = 0.05
+output_dt_s = 0.01
+rtol = 1e-4
+[study.reaching]
+probe_dt_s = 0.025
+figure1_time_s = 0.025
+"""
+
+
+def test_reproduce_runs_each_study_per_member_and_reports_the_spreads(ensemble, tmp_path):
+    # the theory study reads each member's own reach: its members differ as the reaches do
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(REACH_TOML)
+    out = tmp_path / "run"
+    assert main(["reproduce", "--studies", "reaching,theory", "--workers", "1", "--config",
+                 str(cfg), "-o", str(out), "--ensemble", "3", "--perturbation", str(LEVEL),
+                 "--no-progress"]) == 0
+    payload = json.loads((out / "reproduce_summary.json").read_text())
+    assert payload["ensemble"] == {"members": 3, "relative": LEVEL, "seed": 0}
+    for name in ("reaching", "theory"):
+        rows = payload["studies"][name]["comparisons"]
+        assert rows and all(r["members"] == 3 for r in rows)
+        for i in range(3):
+            assert (member_folder(out, i) / f"{name}.nc").is_file()
+    # the reaching members are those of run_ensemble with the same configuration
+    with (xr.open_dataset(member_folder(out, 2) / "reaching.nc", engine="h5netcdf") as a,
+          xr.open_dataset(member_folder(ensemble[0], 2) / "reaching.nc", engine="h5netcdf") as b):
+        np.testing.assert_array_equal(a["positions"].values, b["positions"].values)
+    theory = [json.loads((member_folder(out, i) / "theory_summary.json").read_text())
+              for i in range(3)]
+    assert theory[0] != theory[1]  # each read its own, perturbed reach
+    page = (out / "report.html").read_text()
+    assert "ensemble of 3 members" in page and "3 members)" in page

@@ -106,3 +106,22 @@ def test_report_renders_in_headless_chromium(tmp_path):
     assert result["images"] == (len(PAPER_FIGURES), len(PAPER_FIGURES))
     assert result["rows"] == sum(len(o.comparisons) for o in outputs.values())
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_gives_an_ensemble_row_its_range_and_undecided_verdict(tmp_path):
+    from octoarm.experiments.ensemble import ensemble_comparisons
+
+    outputs = _outputs(tmp_path)
+    members = [(Comparison("Fig. 3", "share after the bend (1)", "> 0.5", f"{v:g}", v, v > 0.5),)
+               for v in (0.41, 0.46, 0.55)]
+    rows = ensemble_comparisons(members)
+    outputs["reaching"] = StudyOutput(
+        "reaching", tmp_path / "reaching.nc", outputs["reaching"].figures,
+        {"ensemble": {"members": 3, "perturbation_relative": 1e-12, "seed": 0}}, rows)
+    page = write_report(tmp_path / "report.html", outputs, quick=True).read_text()
+    assert '<td class="undecided">undecided</td>' in page
+    assert "0.46 (5-95 %: 0.415 to 0.541; 3 members)" in page
+    assert "ensemble of 3 members" in page
+    # without an ensemble, no such paragraph and no undecided verdict
+    plain = write_report(tmp_path / "plain.html", _outputs(tmp_path), quick=True).read_text()
+    assert "undecided</td>" not in plain and "<b>Ensemble.</b>" not in plain
