@@ -205,20 +205,20 @@ figure1_time_s = 0.025
 """
 
 
-def test_reproduce_runs_each_study_per_member_and_reports_the_spreads(ensemble, tmp_path):
+def test_reproduce_runs_a_study_per_member_on_its_own_reach(ensemble, tmp_path):
     # the theory study reads each member's own reach: its members differ as the reaches do
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(REACH_TOML)
     out = tmp_path / "run"
-    assert main(["reproduce", "--studies", "reaching,theory", "--workers", "1", "--config",
+    assert main(["reproduce", "--studies", "theory", "--workers", "1", "--config",
                  str(cfg), "-o", str(out), "--ensemble", "3", "--perturbation", str(LEVEL),
                  "--no-progress"]) == 0
     payload = json.loads((out / "reproduce_summary.json").read_text())
     assert payload["ensemble"] == {"members": 3, "relative": LEVEL, "seed": 0}
-    for name in ("reaching", "theory"):
-        rows = payload["studies"][name]["comparisons"]
-        assert rows and all(r["members"] == 3 for r in rows)
-        for i in range(3):
+    rows = payload["studies"]["theory"]["comparisons"]
+    assert rows and all(r["members"] == 3 for r in rows)
+    for i in range(3):  # each member's reach (one batch), then its theory
+        for name in ("reaching", "theory"):
             assert (member_folder(out, i) / f"{name}.nc").is_file()
     # the reaching members are those of run_ensemble with the same configuration
     with (xr.open_dataset(member_folder(out, 2) / "reaching.nc", engine="h5netcdf") as a,

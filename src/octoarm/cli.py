@@ -6,6 +6,7 @@ Usage::
     octoarm plot-arm OUT.nc -o DIR [--snapshots N] [--fps FPS] [--max-frames M]
     octoarm reproduce -o DIR [--quick] [--studies NAMES] [--config FILE] [--workers 1|2]
     octoarm STUDY -o DIR [--config FILE] [--quick] [--set KEY=VALUE] [--no-figures] ...
+    octoarm STUDY|reproduce ... [--ensemble N] [--perturbation LEVEL] [--ensemble-seed S]
     octoarm sweep SWEEP.toml -o DIR [--serial | --scheduler ADDRESS] [--workers N] [--zarr]
 
 ``simulate`` loads a configuration (:mod:`octoarm.io.config`), runs
