@@ -229,3 +229,19 @@ def test_reproduce_runs_a_study_per_member_on_its_own_reach(ensemble, tmp_path):
     assert theory[0] != theory[1]  # each read its own, perturbed reach
     page = (out / "report.html").read_text()
     assert "ensemble of 3 members" in page and "3 members)" in page
+
+
+@pytest.mark.parametrize("members, relative, culprit", [
+    (0, 1e-12, "ensemble size 0"), (2.0, 1e-12, "ensemble size 2.0"),
+    (2, -1e-9, "perturbation level -1e-09"), (2, 0.01, "perturbation level 0.01"),
+    (2, float("inf"), "perturbation level inf"),
+])
+def test_bad_ensembles_from_python_are_refused_before_anything_runs(tmp_path, members, relative,
+                                                                   culprit):
+    from octoarm.experiments.reproduce import reproduce
+
+    with pytest.raises(ValueError, match=culprit):
+        run_ensemble(get_study("reaching"), tmp_path / "a", members, relative)
+    with pytest.raises(ValueError, match=culprit):
+        reproduce(tmp_path / "b", ensemble={"members": members, "relative": relative})
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
