@@ -245,3 +245,13 @@ def test_bad_ensembles_from_python_are_refused_before_anything_runs(tmp_path, me
     with pytest.raises(ValueError, match=culprit):
         reproduce(tmp_path / "b", ensemble={"members": members, "relative": relative})
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_row_keeps_its_unit_when_its_text_is_its_value():
+    rows = [Comparison("Fig. 5", "variation (%)", "< 0.6 %", f"{v:.2f} %", v, False, "larger")
+            for v in (19.93, 19.95)]
+    assert ensemble_comparison(rows).octoarm == "19.9 % (5-95 %: 19.9 to 19.9; 2 members)"
+    worded = [Comparison("Fig. 6", "angle (deg)", "< 4 deg", f"{v:.2f} deg (all sites 2.5 deg)", v,
+                         True) for v in (1.18, 1.19)]
+    assert ensemble_comparison(worded).octoarm.startswith("median 1.19 (5-95 %: 1.18 to 1.19; "
+                                                          "2 members; member 0: 1.18 deg (all")

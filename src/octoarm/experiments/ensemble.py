@@ -95,16 +95,18 @@ def spread(values: Sequence[float]) -> tuple[float, float, float]:
 
 
 def _unit(row: Comparison) -> str | None:
-    """The unit a row's text gives its value in (``fmt(value, unit)``), or None if not so written."""
+    """The unit of a row's text when it is its value and one word ("19.93 %", "-0.243 points",
+    "1"), else None."""
     if row.value is None:
         return None
-    head = fmt(row.value)
-    text = row.octoarm.strip()
-    if text == head:
-        return ""
-    if text.startswith(head + " ") and " " not in text[len(head) + 1:]:
-        return text[len(head) + 1:]
-    return None
+    number, _, unit = row.octoarm.strip().partition(" ")
+    try:
+        shown = float(number)
+    except ValueError:
+        return None
+    if " " in unit or not math.isclose(shown, row.value, rel_tol=0.01, abs_tol=1e-12):
+        return None
+    return unit
 
 
 def ensemble_comparison(rows: Sequence[Comparison]) -> Comparison:
