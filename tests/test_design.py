@@ -1,5 +1,6 @@
 """Design of activations for a target impedance (issue 17): the round trip, the bases."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -146,3 +147,74 @@ def test_shipped_design_targets_load(name):
 
     spec = load_design(Path(__file__).parents[1] / "src" / "octoarm" / "configs" / name)
     assert spec["design"]["targets"]
+
+
+# ---- the claim end to end: the designer's K predicts the arm's response to a step force ------
+
+STEP_FORCE_N = 1e-3  # total force on the tip boundary, N (0.5 mN on each of its two nodes)
+STEP_INTERVAL_S = 1.0  # the force held this long from the held posture
+
+
+def test_step_force_displacement_is_the_designed_compliance_at_two_co_contraction_levels():
+    """Issue 17, 3: the arm held at the posture of a slight ventral bias (ventral c + 0.1,
+    dorsal and transverse c) at two co-contraction levels c = 0.3 and 0.8; the designer
+    (:func:`evaluate_design`: the held equilibrium and its exact K) says K1, K2 at the tip
+    site. A step force F (no couple) is applied to the tip boundary and held for T = 1 s in
+    simulation (the model's Rodas4 run, 16 steps); the displacement of the site's
+    (x, y, theta) must be K^-1 (F, 0).
+
+    Tolerance, derived: the transient left at T is exp(-sigma T) of the step (sigma the
+    slowest decay rate of the linearised arm, :func:`linear_stability`, ~12-18 1/s here:
+    < 1e-5); the first neglected term of the expansion in the load is the geometric one,
+    relative O(dtheta) + O(dx / w) (the boundary turns by dtheta, moves by dx against its
+    width w; measured dtheta / 2), so the relative error must stay below
+    2 (|dtheta| + |dx| / w) + exp(-sigma T). The higher co-contraction is the stiffer:
+    K2 - K1 positive definite in translation, the measured displacement smaller."""
+    from octoarm.model.equilibrium import linear_stability
+    from octoarm.stiffness.design import evaluate_design
+    from octoarm.stiffness.impedance import arm_boundary_nodes, site_coordinates
+
+    params = tapered_arm(N, length_m=0.024, width_base_m=0.012, width_tip_m=0.009)
+    basis = activation_basis(N, Parameterisation.SEGMENT_GROUP)
+    model = OctopusArmModel(params)
+    pair = arm_boundary_nodes(params)[1]
+    w = np.array([np.cos(1.0), np.sin(1.0), 0.0]) * STEP_FORCE_N  # (F_x, F_y, M = 0)
+    load = np.zeros(params.rest_positions.shape)
+    load[2, :, :] = 0.5 * w[:2]  # F/2 on the tip boundary's ventral and dorsal nodes
+    ks, moved = [], []
+    for c in (0.3, 0.8):
+        theta = np.array([c + 0.1, c + 0.1, c, c, c, c])
+        problem = DesignProblem(params, np.asarray(straight_state(params).positions),
+                                (SiteTarget(0, K=np.eye(3)), SiteTarget(1, K=np.eye(3))), basis)
+        _, _, k_sites, pos = evaluate_design(problem, theta)
+        act = jnp.asarray(basis.matrix @ theta)
+        predicted = np.linalg.solve(k_sites[1], w)
+        held = ArmState(jnp.asarray(pos), jnp.zeros_like(jnp.asarray(pos)))
+        end = _run(model, held, act, jnp.asarray(load), jnp.asarray(STEP_INTERVAL_S))
+        xi0, xi1 = (np.asarray(site_coordinates(jnp.asarray(p).ravel(), pair))
+                    for p in (pos, end.positions))
+        measured = (xi1 - xi0)[:3]
+        sigma = -linear_stability(params, pos, act)
+        width = xi0[3]
+        tol = (2.0 * (abs(predicted[2]) + np.linalg.norm(predicted[:2]) / width)
+               + np.exp(-sigma * STEP_INTERVAL_S))
+        # theta (rad) on its own scale; (x, y) together on theirs (m)
+        err_theta = abs(measured[2] - predicted[2]) / abs(predicted[2])
+        err_xy = np.linalg.norm(measured[:2] - predicted[:2]) / np.linalg.norm(predicted[:2])
+        assert sigma > 0 and err_theta < tol and err_xy < tol, (c, measured, predicted, tol)
+        ks.append(k_sites[1])
+        moved.append(measured)
+    kt1, kt2 = (schur_translational_np(k) for k in ks)
+    assert np.all(np.linalg.eigvalsh(kt2 - kt1) > 0)
+    assert np.linalg.norm(moved[1][:2]) < np.linalg.norm(moved[0][:2])
+    assert abs(moved[1][2]) < abs(moved[0][2])
+
+
+@eqx.filter_jit
+def _run(model, state, activation, load, duration_s):
+    """``model.run`` compiled once for both levels (its integrator closes over the load)."""
+    return model.run(state, activation, load, duration_s)
+
+
+def schur_translational_np(k):
+    return k[:2, :2] - np.outer(k[:2, 2], k[2, :2]) / k[2, 2]
