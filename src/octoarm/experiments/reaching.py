@@ -22,6 +22,7 @@ from octoarm.experiments.common import (
     finite_json,
     fmt,
 )
+from octoarm.experiments.impedance import impedance_variables
 from octoarm.experiments.registry import entry as registry_entry
 from octoarm.io.config import Config, build_control, build_probe, build_run
 from octoarm.io.trajectory import activation_front, segment_activation
@@ -248,6 +249,10 @@ def reaching_dataset(params: ArmParams, model: OctopusArmModel, traj: Trajectory
     )
     ds["site_activation"] = (("time", "site"), site_activation(params, traj.activations), {"units": "1"})
     ds["area_relative_error"] = (("time", "segment"), np.asarray(traj.area_relative_error), {"units": "1"})
+    # the exact point impedance (3x3 K, B, inertia) of every site: issue 17
+    ds = ds.assign(impedance_variables(
+        params, ArmState(jnp.asarray(traj.positions), jnp.asarray(traj.velocities)),
+        jnp.asarray(traj.activations), sites))
     ds = ds.assign_coords(side=["ventral", "dorsal"])
     ds.attrs.update(
         simulation_accepted_steps=int(traj.n_accepted_steps),
@@ -453,7 +458,38 @@ def reaching_summary(ds: xr.Dataset) -> dict:
     summary["fraction_of_sites_tangential_above_perpendicular_at_end"] = float(
         np.mean(ds["tangential_stiffness"].values[-1] > ds["perpendicular_stiffness"].values[-1])
     )
+    if "impedance_K_theta" in ds:  # issue 17; a file written before it has none
+        summary["impedance"] = impedance_summary(ds, active)
     return finite_json(summary)
+
+
+def _spread(values) -> dict:
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"median": None, "min": None, "max": None}
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+
+
+def impedance_summary(ds: xr.Dataset, active) -> dict:
+    """The point impedance over the reach (issue 17): the spread (median, min, max over the
+    activated (time, site) points, ``active`` (T, S)) of the rotational stiffness, damping and
+    inertia, of the exact relaxed translational stiffness's major eigenvalue over the probe's
+    (the relaxed limit is quasi-static, the probe a 2 ms push of a moving arm), and the largest
+    static residual force (how far the states are from equilibria)."""
+    kt = ds["impedance_K_translational"].values
+    kt_major = np.linalg.eigvalsh(np.nan_to_num(0.5 * (kt + np.swapaxes(kt, -1, -2))))[..., 1]
+    ratio = np.where(np.isfinite(kt[..., 0, 0]), kt_major / ds["eig_major"].values, np.nan)
+    return {
+        "K_theta_N_m_per_rad": _spread(ds["impedance_K_theta"].values[active]),
+        "B_theta_N_m_s_per_rad": _spread(ds["impedance_B_theta"].values[active]),
+        "inertia_theta_kg_m2_per_rad2": _spread(ds["impedance_inertia_theta"].values[active]),
+        "relaxed_over_probe_major_eigenvalue": _spread(ratio[active]),
+        "max_equilibrium_residual_n": float(np.max(ds["impedance_equilibrium_residual"].values)),
+        "n_points": int(np.sum(active)),
+        "definition": "exact point impedance of the boundaries (octoarm.stiffness.impedance) at "
+        "the activated (time, site) points of the reach",
+    }
 
 
 def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
@@ -570,9 +606,13 @@ class ReachingStudy(AbstractStudy):
         from octoarm.plot import stiffness as splot
         from octoarm.plot._style import save_figure
 
-        return {
+        figures = {
             "fig1": save_figure(splot.figure1(ds), out / "fig1_probe.png"),
             "fig2": save_figure(splot.figure2(ds), out / "fig2_ellipses.png"),
             "fig3": save_figure(splot.figure3(ds), out / "fig3_size_shape_orientation.png"),
             "animation": splot.animate_ellipses(ds, out / "reaching_ellipses.gif"),
         }
+        if "impedance_K_xy" in ds:  # a file written before issue 17 has no impedance
+            figures["impedance"] = save_figure(splot.figure_impedance(ds),
+                                               out / "impedance_ellipses.png")
+        return figures

@@ -149,3 +149,70 @@ def animate_ellipses(ds: xr.Dataset, path, major_mm: float = 5.0, max_frames: in
         max_frames=max_frames,
         overlay=overlay,
     )
+
+
+def _sym_ellipse(m2):
+    """(eig_major, eig_minor, orientation_deg) of the symmetric part of a 2x2 matrix."""
+    s = 0.5 * (np.asarray(m2) + np.asarray(m2).T)
+    if not np.all(np.isfinite(s)):
+        return np.nan, np.nan, np.nan
+    lam, vec = np.linalg.eigh(s)
+    return float(lam[1]), float(lam[0]), float(np.degrees(np.arctan2(vec[1, 1], vec[0, 1])))
+
+
+def figure_impedance(ds: xr.Dataset, time_s: float | None = None, major_mm: float = 5.0) -> Figure:
+    """The point impedance (issue 17) beside the probe's K: at the time nearest ``time_s``
+    (default: the last, where the reach has activated the whole arm; the relaxed K is missing
+    where the static forces' Hessian is singular or indefinite, as on a partly activated arm), the
+    ellipses on the arm of the probe's K (purple), the exact relaxed translational K (orange,
+    rotation free), the damping B (symmetric part of its translational block, green) and the
+    effective inertia (blue), each scaled to one major axis with shape and angle kept; and the
+    rotational stiffness K_theta, damping B_theta and inertia along the arm at every time."""
+    import matplotlib as mpl
+
+    ti = ds.sizes["time"] - 1 if time_s is None else _nearest(ds["time"].values, time_s)
+    limits = arm_limits_mm(ds["positions"].values[[ti]])
+    fig = new_figure((15, 9))
+    axes = fig.subplots(2, 3, squeeze=False)
+    sp = MM_PER_M * ds["site_point"].values[ti]
+    panels = (
+        (axes[0, 0], (("eig_major", "K"), ("impedance_K_translational", "#ef6c00")),
+         "stiffness: probe K (purple), exact relaxed K (orange)"),
+        (axes[0, 1], (("impedance_B_xy", "#2e7d32"),), "damping B (translational, symmetric part)"),
+        (axes[0, 2], (("impedance_inertia_xy", "#1565c0"),), "effective inertia (translational)"),
+    )
+    for ax, layers, title in panels:
+        draw_arm(ax, ds["positions"].values[ti], ds["segment_activation"].values[ti])
+        for var, color in layers:
+            if var == "eig_major":
+                draw_ellipses(ax, ds, ti, major_mm)
+                continue
+            for s in range(ds.sizes["site"]):
+                major, minor, ori = _sym_ellipse(ds[var].values[ti, s])
+                if np.isfinite(major):
+                    pts = ellipse_points_mm(sp[s], major, minor, ori, major_mm)
+                    ax.plot(pts[:, 0], pts[:, 1], color=color, linewidth=1.1, zorder=6)
+        ax.set_xlim(limits[0][0] - 10, limits[0][1] + 10)
+        ax.set_ylim(limits[1][0] - 10, limits[1][1] + 10)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(f"{title}\nt = {ds['time'].values[ti]:.3f} s", fontsize=9)
+    arc = MM_PER_M * ds["site_arc_position"].values
+    cmap = mpl.colormaps["viridis"]
+    n_t = ds.sizes["time"]
+    rows = (("impedance_K_theta", "rotational stiffness K_theta (N m/rad)"),
+            ("impedance_B_theta", "rotational damping B_theta (N m s/rad)"),
+            ("impedance_inertia_theta", "rotational inertia (kg m^2/rad^2)"))
+    for ax, (var, label) in zip(axes[1], rows):
+        for k in range(n_t):
+            y = ds[var].values[k]
+            ax.semilogy(arc, np.where(y > 0, y, np.nan), color=cmap(k / max(n_t - 1, 1)), lw=1)
+        ax.set_xlabel("rest arc position of the site (mm)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(ds["time"].values[0],
+                                                         ds["time"].values[-1]), cmap=cmap)
+    fig.colorbar(sm, ax=list(axes[1]), label="time (s)")
+    fig.suptitle("Point impedance of the boundaries (exact limits; issue 17) beside the probe's "
+                 "stiffness ellipses")
+    return fig

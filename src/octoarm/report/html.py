@@ -166,6 +166,37 @@ def _interval_note(outputs: Mapping[str, StudyOutput]) -> str:
     return html.escape(text)
 
 
+def _impedance_section(outputs: Mapping[str, StudyOutput]) -> list[str]:
+    """Beyond the paper (issue 17): the point impedance of the reach, from the reaching
+    summary's ``impedance`` entry; nothing where the reaching study did not run or predates it."""
+    out = outputs.get("reaching")
+    imp = None if out is None else out.summary.get("impedance")
+    if not imp:
+        return []
+    rows = (("rotational stiffness K_theta", "N m/rad", "K_theta_N_m_per_rad"),
+            ("rotational damping B_theta", "N m s/rad", "B_theta_N_m_s_per_rad"),
+            ("rotational inertia", "kg m^2/rad^2", "inertia_theta_kg_m2_per_rad2"),
+            ("relaxed / probe major eigenvalue", "1", "relaxed_over_probe_major_eigenvalue"))
+    parts = ["<h2 id='impedance'>Point impedance (beyond the paper)</h2>",
+             f"<p>{html.escape(imp['definition'])}, {imp['n_points']} points; the largest static "
+             f"residual force of the states is {imp['max_equilibrium_residual_n']:.3g} N (the "
+             "relaxed limit is quasi-static: on the moving arm it differs from the 2 ms probe). "
+             "See docs/impedance.md.</p>",
+             "<table id='impedance-table'><tr><th>quantity</th><th>units</th><th>median</th>"
+             "<th>min</th><th>max</th></tr>"]
+
+    def cell(v):
+        return "-" if v is None else f"{v:.4g}"
+
+    for label, units, key in rows:
+        v = imp[key]
+        parts.append(f"<tr><td>{html.escape(label)}</td><td>{html.escape(units)}</td>"
+                     f"<td>{cell(v['median'])}</td><td>{cell(v['min'])}</td>"
+                     f"<td>{cell(v['max'])}</td></tr>")
+    parts.append("</table>")
+    return parts
+
+
 def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = False,
                  wall_s: Mapping[str, float] | None = None) -> Path:
     """Write the self-contained report page to ``path`` (atomically) and return the path."""
@@ -214,6 +245,7 @@ def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = Fals
                 f"<td>{html.escape(c.explanation)}</td></tr>"
             )
     parts.append("</table>")
+    parts.extend(_impedance_section(outputs))
     parts.append("<h2>Model choices that fill gaps in the papers</h2>")
     parts.append("<table id='choices'><tr><th>item (MODEL.md 12)</th><th>what the papers leave open</th>"
                  "<th>value used</th></tr>")
