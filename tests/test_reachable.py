@@ -65,7 +65,7 @@ def test_reachable_set_holds_its_postures_and_is_mirror_symmetric(arm):
     thetas = sample_thetas(basis.matrix.shape[1], 4, min_activation=0.3, seed=1)
     mirrored = thetas[:, [2, 3, 0, 1, 4, 5]]  # (ventral_0, ventral_1, dorsal_0, dorsal_1, ...)
     rs = reachable_impedance(arm, basis, np.concatenate([thetas, mirrored]), [0, 1])
-    assert np.all(rs.residual_n < 1e-9) and np.all(rs.stable)
+    assert np.all(rs.held) and np.all(rs.residual_n < 1e-9) and np.all(rs.stable)
     assert np.all((rs.activation >= 0.3 - 1e-15) & (rs.activation <= 1.0))
     n = len(thetas)
     for name in ("size", "shape", "K_rotational", "eig_major", "eig_minor"):

@@ -89,7 +89,7 @@ class ReachableSet:
     force); its ellipse: ``eig_major``, ``eig_minor`` N/m, ``size`` (N/m)^2, ``shape``,
     ``orientation_deg`` (from +x) and ``delta_orientation_deg`` (from the arm tangent)
     (n, S); ``K_rotational`` (n, S) N m/rad; ``residual_n`` (n,) N: the equilibrium's largest
-    residual force; ``stable`` (n,)."""
+    residual force; ``stable`` (n,); ``held`` (n,): an equilibrium was found (else NaN)."""
 
     theta: np.ndarray
     activation: np.ndarray
@@ -105,6 +105,7 @@ class ReachableSet:
     K_rotational: np.ndarray
     residual_n: np.ndarray
     stable: np.ndarray
+    held: np.ndarray
 
 
 def sample_thetas(n_parameters: int, n_samples: int, *, min_activation: float = 0.0,
@@ -119,13 +120,29 @@ def sample_thetas(n_parameters: int, n_samples: int, *, min_activation: float = 
     return min_activation + (1.0 - min_activation) * u
 
 
-def reachable_impedance(params: ArmParams, basis, thetas, sites, initial_positions=None
-                        ) -> ReachableSet:
-    """The :class:`ReachableSet` of the activations ``basis.matrix @ theta`` for each row of
-    ``thetas`` (n, p) at ``sites``: each held at the static equilibrium Newton's method finds
-    from ``initial_positions`` ((N+1, 2, 2) m; default the straight rest arm). Raises
-    :class:`~octoarm.model.equilibrium.EquilibriumError` naming the sample where there is none."""
+def _continued_equilibrium(params, activation, start, steps):
+    """The equilibrium of ``activation`` by continuation from the mean activation's (held near
+    ``start``) in ``steps`` equal steps of the activation; None where Newton's method fails."""
     from octoarm.model.equilibrium import EquilibriumError, solve_equilibrium
+
+    a = np.asarray(activation)
+    base = np.full_like(a, a.mean())
+    pos = start
+    try:
+        for t in np.linspace(0.0, 1.0, steps + 1):
+            pos = solve_equilibrium(params, jnp.asarray(base + t * (a - base)), pos).positions
+        return solve_equilibrium(params, jnp.asarray(a), pos)
+    except EquilibriumError:
+        return None
+
+
+def reachable_impedance(params: ArmParams, basis, thetas, sites, initial_positions=None, *,
+                        continuation_steps: int = 4) -> ReachableSet:
+    """The :class:`ReachableSet` of the activations ``basis.matrix @ theta`` for each row of
+    ``thetas`` (n, p) at ``sites``: each held at the static equilibrium reached by Newton's
+    method with continuation (``continuation_steps`` steps from the uniform mean activation,
+    starting at ``initial_positions`` ((N+1, 2, 2) m; default the straight rest arm)). A sample
+    with no equilibrium found this way has ``held`` False and NaN values."""
     from octoarm.model.posture import straight_state
 
     require_x64("reachable_impedance")
@@ -138,15 +155,13 @@ def reachable_impedance(params: ArmParams, basis, thetas, sites, initial_positio
     start = (straight_state(params).positions if initial_positions is None
              else jnp.asarray(initial_positions, dtype=jnp.float64))
     acts = thetas @ basis.matrix.T
-    held, residual = [], []
-    for i, a in enumerate(acts):
-        try:
-            eq = solve_equilibrium(params, jnp.asarray(a), start)
-        except EquilibriumError as err:
-            raise EquilibriumError(f"sample {i} (theta {np.round(thetas[i], 4).tolist()}): {err}"
-                                   ) from None
-        held.append(np.asarray(eq.positions))
-        residual.append(float(eq.residual_force_n))
+    held, residual, found = [], [], []
+    for a in acts:
+        eq = _continued_equilibrium(params, a, start, continuation_steps)
+        found.append(eq is not None)
+        held.append(np.asarray(start) if eq is None else np.asarray(eq.positions))
+        residual.append(np.nan if eq is None else float(eq.residual_force_n))
+    found = np.asarray(found)
     pos = jnp.asarray(np.stack(held))
     model = OctopusArmModel(params)
     sites = np.asarray(sites)
@@ -155,11 +170,17 @@ def reachable_impedance(params: ArmParams, basis, thetas, sites, initial_positio
     tangent = jnp.stack([jnp.stack([model.site_tangent(ArmState(p, jnp.zeros_like(p)), int(k))
                                     for k in sites]) for p in pos])
     el = ellipse_metrics(kt, tangent)
+
+    def masked(x):
+        x = np.array(x, dtype=np.float64)
+        x[~found] = np.nan
+        return x
+
     return ReachableSet(
-        theta=thetas, activation=acts, positions=np.asarray(pos), K=np.asarray(imp.K),
-        K_translational=np.asarray(kt), eig_major=np.asarray(el.eig_major),
-        eig_minor=np.asarray(el.eig_minor), size=np.asarray(el.size), shape=np.asarray(el.shape),
-        orientation_deg=np.asarray(el.orientation_deg),
-        delta_orientation_deg=np.asarray(el.delta_orientation_deg),
-        K_rotational=np.asarray(imp.K[..., 2, 2]), residual_n=np.asarray(residual),
-        stable=np.asarray(imp.stable))
+        theta=thetas, activation=acts, positions=masked(pos), K=masked(imp.K),
+        K_translational=masked(kt), eig_major=masked(el.eig_major),
+        eig_minor=masked(el.eig_minor), size=masked(el.size), shape=masked(el.shape),
+        orientation_deg=masked(el.orientation_deg),
+        delta_orientation_deg=masked(el.delta_orientation_deg),
+        K_rotational=masked(imp.K[..., 2, 2]), residual_n=np.asarray(residual),
+        stable=np.asarray(imp.stable) & found, held=found)
