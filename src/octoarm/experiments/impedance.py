@@ -1,6 +1,6 @@
 """The point impedance of every probe site as study variables (issue 17; STIFFNESS.md 5).
 
-:func:`impedance_dataset` evaluates the exact 3x3 impedance of
+:func:`impedance_variables` evaluates the exact 3x3 impedance of
 :mod:`octoarm.stiffness.impedance` (relaxed stiffness K, damping B,
 effective inertia Lambda over (x, y, theta) of each boundary) at the states
 of a study and writes it as CF variables, one per block of units (a 3x3
@@ -31,7 +31,6 @@ time) and one call per time: exact, no simulation.
 from __future__ import annotations
 
 import numpy as np
-import xarray as xr
 
 from octoarm.model.params import ArmParams
 from octoarm.stiffness.impedance import point_impedance, probe_convention
@@ -89,10 +88,3 @@ def impedance_variables(
                                    "equilibrium)"})
     return out
 
-
-def impedance_dataset(params: ArmParams, states, activations, sites, coords, *,
-                      dim: str = "time") -> xr.Dataset:
-    """:func:`impedance_variables` as a Dataset over ``coords`` (along ``dim``) and ``sites``."""
-    return xr.Dataset(impedance_variables(params, states, activations, sites, dim=dim),
-                      coords={dim: np.asarray(coords), "site": np.asarray(sites),
-                              "row": ["x", "y"], "col": ["x", "y"]})
