@@ -13,11 +13,7 @@ from octoarm.sim.simulate import simulate
 from octoarm.sweeps.engine import FAILED, OUTCOME_FILE, point_folder, run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
-TINY = {
-    "arm.n_segments": 3, "arm.length_m": 0.036, "arm.width_base_m": 0.012,
-    "arm.width_tip_m": 0.008, "initial.straight_length_m": 0.010, "initial.bend_angle_deg": 90.0,
-    "simulation.duration_s": 0.05, "simulation.output_dt_s": 0.01, "simulation.rtol": 1e-4,
-}
+from tiny import TINY_SWEEP as TINY
 
 
 def test_serial_sweep_records_failures_resumes_and_reuses(tmp_path):

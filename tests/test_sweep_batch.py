@@ -13,13 +13,8 @@ import xarray as xr
 from octoarm.sweeps.engine import OUTCOME_FILE, batch_key, batches, point_folder, run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
-TINY = {
-    "arm.n_segments": 3, "arm.length_m": 0.036, "arm.width_base_m": 0.012,
-    "arm.width_tip_m": 0.008, "initial.straight_length_m": 0.010, "initial.bend_angle_deg": 90.0,
-    "simulation.duration_s": 0.05, "simulation.output_dt_s": 0.01, "simulation.rtol": 1e-4,
-}
-REACH = {**TINY, "initial.radius_m": 0.02, "study.reaching.probe_dt_s": 0.025,
-         "study.reaching.figure1_time_s": 0.025}
+from tiny import TINY_SWEEP as TINY
+from tiny import TINY_SWEEP_REACH as REACH
 STIFFNESS = ["K", "tangential_stiffness", "perpendicular_stiffness", "size", "positions"]
 
 

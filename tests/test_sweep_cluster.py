@@ -19,15 +19,9 @@ from octoarm.experiments.registry import get_study
 from octoarm.sweeps.engine import run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
-#: The arm of tests/test_sweep.py: 3 segments, a 0.05 s reach.
-TINY = {
-    "arm.n_segments": 3, "arm.length_m": 0.036, "arm.width_base_m": 0.012,
-    "arm.width_tip_m": 0.008, "initial.straight_length_m": 0.010, "initial.bend_angle_deg": 90.0,
-    "simulation.duration_s": 0.05, "simulation.output_dt_s": 0.01, "simulation.rtol": 1e-4,
-}
+from tiny import TINY_SWEEP as TINY
+from tiny import TINY_SWEEP_REACH as REACH
 
-REACH = {**TINY, "initial.radius_m": 0.02, "study.reaching.probe_dt_s": 0.025,
-         "study.reaching.figure1_time_s": 0.025}
 STIFFNESS = ("K", "tangential_stiffness", "perpendicular_stiffness", "size", "positions")
 
 
