@@ -458,11 +458,8 @@ def write_dataset(
             unknown variable.
         TypeError: the configuration holds a value TOML cannot store.
     """
-    path = Path(path)
-    encoded, _ = _encode(ds, config, allow_nonfinite)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(encoded)
-    return path
+    write_and_load(ds, path, config, allow_nonfinite=allow_nonfinite)
+    return Path(path)
 
 
 def write_and_load(
