@@ -26,7 +26,16 @@ from octoarm.experiments.ensemble import (
     spread,
 )
 from octoarm.experiments.registry import get_study
-from octoarm.io.config import build_run, merge, nest, packaged_config, parse_config
+from octoarm.io.config import (
+    PERTURBED_PARAMETERS,
+    build_params,
+    build_run,
+    merge,
+    nest,
+    packaged_config,
+    parse_config,
+    perturbed_parameters,
+)
 
 from tiny import TINY_SWEEP as TINY
 from tiny import TINY_SWEEP_REACH as REACH
@@ -99,6 +108,47 @@ def test_the_perturbation_moves_every_node_but_the_base_by_its_level():
     np.testing.assert_array_equal(np.asarray(moved.velocities), np.asarray(plain.velocities))
 
 
+def test_the_parameter_perturbation_changes_each_constant_by_its_level():
+    cfg = parse_config(merge(packaged_config("reaching"), nest(REACH)))
+    level = 1e-6
+    moved = cfg.replace(member_overrides(2, 0.0, parameters=level))
+    arm, muscle = perturbed_parameters(moved)
+    assert perturbed_parameters(cfg) == (cfg.arm, cfg.muscle)  # nothing without it
+    assert perturbed_parameters(moved) == (arm, muscle)  # the same seed, the same draw
+    ratios = []
+    for name, old, new in (("arm", cfg.arm, arm), ("muscle", cfg.muscle, muscle)):
+        for key in type(old).model_fields:
+            before, after = np.ravel(getattr(old, key)), np.ravel(getattr(new, key))
+            if key in PERTURBED_PARAMETERS[name] and getattr(old, key) is not None:
+                zero = before == 0.0  # a constant that is 0 (no damping) stays 0
+                assert np.all(after[zero] == 0.0), key
+                ratios.extend((after[~zero] / before[~zero] - 1.0) / level)
+            else:  # surroundings and numerical settings stay as they were
+                assert getattr(new, key) == getattr(old, key), key
+    ratios = np.asarray(ratios)
+    assert len(ratios) >= 8 and np.all(ratios != 0.0) and np.all(np.abs(ratios) < 6)
+    assert 0.3 < np.std(ratios) < 3  # standard normals times the level
+    # the arm is built from the changed constants: its straight rest length is the changed length
+    straight = moved.replace({"initial.posture": "straight"})
+    rest = np.asarray(build_params(straight).rest_positions)
+    assert np.max(rest[:, :, 0]) == pytest.approx(arm.length_m, rel=1e-14)
+    assert abs(arm.length_m / cfg.arm.length_m - 1.0) > 1e-9
+    # the nodes' own draw does not change when the constants are perturbed as well
+    _, plain, _, _ = build_run(cfg.replace(member_overrides(2, 1e-6)))
+    _, both, _, _ = build_run(cfg.replace(member_overrides(2, 1e-6, parameters=level)))
+    p_plain, p_both = build_params(cfg), build_params(moved)
+    np.testing.assert_allclose(
+        np.asarray(both.positions) - np.asarray(bent_rest(moved, p_both)),
+        np.asarray(plain.positions) - np.asarray(bent_rest(cfg, p_plain)), rtol=0, atol=1e-17)
+
+
+def bent_rest(cfg, params):
+    """The unperturbed bent posture of ``cfg``'s ``[initial]`` for ``params``."""
+    from octoarm.io.config import build_initial_state
+
+    return build_initial_state(cfg.replace({"perturbation.relative": 0.0}), params).positions
+
+
 @pytest.fixture(scope="module")
 def ensemble(tmp_path_factory):
     out = tmp_path_factory.mktemp("ensemble")
@@ -145,6 +195,21 @@ def test_a_short_reach_spreads_at_the_level_of_its_perturbation(ensemble):
     assert 0.1 * level_m < spread_m < 30 * level_m
 
 
+def test_a_short_reach_spreads_at_the_level_of_its_parameter_perturbation(tmp_path):
+    res = run_ensemble(get_study("reaching"), tmp_path, 3, 0.0, config=CONFIG, progress=False,
+                       figures=False, parameters=LEVEL)
+    assert res.summary["ensemble"]["parameters_relative"] == LEVEL
+    ends = []
+    for i in range(3):
+        with xr.open_dataset(member_folder(tmp_path, i) / "reaching.nc", engine="h5netcdf") as ds:
+            ends.append(ds["positions"].values[-1])
+    spread_m = np.max(np.abs(np.asarray(ends) - np.mean(ends, axis=0)))
+    level_m = LEVEL * 0.036  # a relative change of the arm's length moves its tip by this much
+    # the members' arms differ in length, density, drag and muscle strength by ~LEVEL each, so
+    # their postures after 50 ms of a damped reach differ by about LEVEL of the arm's size
+    assert 0.1 * level_m < spread_m < 30 * level_m
+
+
 def test_no_perturbation_collapses_every_range_onto_the_unperturbed_run(tmp_path):
     plain = run_study(get_study("reaching"), tmp_path / "one", config=CONFIG, progress=False,
                       figures=False)
@@ -162,6 +227,8 @@ def test_no_perturbation_collapses_every_range_onto_the_unperturbed_run(tmp_path
 @pytest.mark.parametrize("option, value, culprit", [
     ("--ensemble", "0", "--ensemble"), ("--ensemble", "2.5", "--ensemble"),
     ("--perturbation", "1", "--perturbation"), ("--perturbation", "nan", "--perturbation"),
+    ("--perturb-parameters", "0.01", "--perturb-parameters"),
+    ("--perturb-parameters", "x", "--perturb-parameters"),
 ])
 def test_bad_ensemble_options_are_one_line_before_anything_runs(tmp_path, capsys, option, value,
                                                                  culprit):
@@ -240,6 +307,20 @@ def test_bad_ensembles_from_python_are_refused_before_anything_runs(tmp_path, me
         run_ensemble(get_study("reaching"), tmp_path / "a", members, relative)
     with pytest.raises(ValueError, match=culprit):
         reproduce(tmp_path / "b", ensemble={"members": members, "relative": relative})
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_bad_parameter_perturbation_is_refused_naming_it(tmp_path):
+    from octoarm.experiments.reproduce import reproduce
+    from octoarm.io.config import ConfigError
+
+    with pytest.raises(ValueError, match="parameter perturbation level 0.01"):
+        run_ensemble(get_study("reaching"), tmp_path / "a", 2, 1e-12, parameters=0.01)
+    with pytest.raises(ValueError, match="parameter perturbation level -1"):
+        reproduce(tmp_path / "b", ensemble={"members": 2, "relative": 0.0, "parameters": -1.0})
+    with pytest.raises(ConfigError, match="perturbation.parameters_relative"):
+        parse_config(merge(packaged_config("reaching"),
+                           nest({"perturbation.parameters_relative": 0.5})))
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 

@@ -6,7 +6,8 @@ Usage::
     octoarm plot-arm OUT.nc -o DIR [--snapshots N] [--fps FPS] [--max-frames M]
     octoarm reproduce -o DIR [--quick] [--studies NAMES] [--config FILE] [--workers 1|2]
     octoarm STUDY -o DIR [--config FILE] [--quick] [--set KEY=VALUE] [--no-figures] ...
-    octoarm STUDY|reproduce ... [--ensemble N] [--perturbation LEVEL] [--ensemble-seed S]
+    octoarm STUDY|reproduce ... [--ensemble N] [--perturbation LEVEL]
+        [--perturb-parameters LEVEL] [--ensemble-seed S]
     octoarm sweep SWEEP.toml -o DIR [--serial | --scheduler ADDRESS] [--workers N] [--zarr]
 
 ``simulate`` loads a configuration (:mod:`octoarm.io.config`), runs
@@ -268,6 +269,11 @@ def _add_common_study_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the ensemble's perturbation of the initial nodes, relative to the "
                              "arm's length (default 1e-12, rounding level; at most 1e-3; 5e-6 is "
                              "about 1 um on the 0.24 m arm)")
+    parser.add_argument("--perturb-parameters", type=_parameter_level, default=0.0,
+                        metavar="LEVEL",
+                        help="also perturb each member's physical constants (the arm's geometry, "
+                             "density and drag, the muscles' material) by LEVEL relative "
+                             "(default 0: none; at most 1e-3)")
     parser.add_argument("--ensemble-seed", type=_seed, default=0, metavar="S",
                         help="member i is perturbed with seed S + i (default 0)")
 
@@ -284,21 +290,31 @@ def _ensemble_size(text: str) -> int:
     return value
 
 
-def _perturbation_level(text: str) -> float:
-    """``--perturbation``: a number from 0 to MAX_PERTURBATION_RELATIVE."""
-    import math
+def _level_of(what: str, relative_to: str) -> Callable[[str], float]:
+    """An argparse type: a number from 0 to MAX_PERTURBATION_RELATIVE, else one line naming it."""
 
-    from octoarm.io.config import MAX_PERTURBATION_RELATIVE
+    def level(text: str) -> float:
+        import math
 
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and 0 <= value <= MAX_PERTURBATION_RELATIVE):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: the perturbation level must be a number from 0 to "
-            f"{MAX_PERTURBATION_RELATIVE:g} (relative to the arm's length; 1e-12 is rounding level)")
-    return value
+        from octoarm.io.config import MAX_PERTURBATION_RELATIVE
+
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and 0 <= value <= MAX_PERTURBATION_RELATIVE):
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: the {what} must be a number from 0 to "
+                f"{MAX_PERTURBATION_RELATIVE:g} ({relative_to})")
+        return value
+
+    return level
+
+
+#: ``--perturbation`` and ``--perturb-parameters``
+_perturbation_level = _level_of("perturbation level",
+                                "relative to the arm's length; 1e-12 is rounding level")
+_parameter_level = _level_of("parameter perturbation level", "relative to each constant; 0: none")
 
 
 def _seed(text: str) -> int:
@@ -313,7 +329,11 @@ def _ensemble_of(args: argparse.Namespace) -> dict[str, object]:
     from octoarm.experiments.ensemble import DEFAULT_RELATIVE
 
     level = DEFAULT_RELATIVE if args.perturbation is None else args.perturbation
-    return {"members": args.ensemble, "relative": level, "seed": args.ensemble_seed}
+    keys: dict[str, object] = {"members": args.ensemble, "relative": level,
+                               "seed": args.ensemble_seed}
+    if args.perturb_parameters:
+        keys["parameters"] = args.perturb_parameters
+    return keys
 
 
 def _study_arguments(entry: StudyEntry) -> Callable[[argparse.ArgumentParser], None]:

@@ -8,7 +8,9 @@ run's row cannot show that. An ensemble of ``members`` runs does: member
 ``i`` is the study's configuration with ``[perturbation] relative =
 level, seed = seed + i`` (:class:`~octoarm.io.config.PerturbationConfig`:
 the initial nodes displaced by ``level * arm.length_m`` times a standard
-normal, reproducible from the seed), so the members differ only in numbers.
+normal, reproducible from the seed; with ``parameters`` also the arm's and
+muscles' physical constants, ``perturbation.parameters_relative``), so the
+members differ only in numbers.
 Their reaches run as one ``vmap``-ed batch
 (:func:`~octoarm.experiments.reaching.reaching_datasets`, the sweep
 engine's batched path); every other study runs per member, reading its
@@ -62,17 +64,25 @@ LOW_PCT, HIGH_PCT = 5.0, 95.0
 ENSEMBLE_FOLDER = "ensemble"
 
 
-def check_ensemble(members: int, relative: float) -> None:
+def _is_level(value: float) -> bool:
+    return (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            and math.isfinite(value) and 0 <= value <= MAX_PERTURBATION_RELATIVE)
+
+
+def check_ensemble(members: int, relative: float, parameters: float = 0.0) -> None:
     """Raise ValueError (one line, naming the culprit) unless ``members`` >= 1 and
-    0 <= ``relative`` <= :data:`~octoarm.io.config.MAX_PERTURBATION_RELATIVE`."""
+    ``relative`` and ``parameters`` lie in [0,
+    :data:`~octoarm.io.config.MAX_PERTURBATION_RELATIVE`]."""
     if isinstance(members, bool) or not isinstance(members, (int, np.integer)) or members < 1:
         raise ValueError(f"ensemble size {members!r}: must be a whole number >= 1 (1: a single "
                          "unperturbed run)")
-    if (not isinstance(relative, (int, float, np.floating)) or isinstance(relative, bool)
-            or not math.isfinite(relative) or not 0 <= relative <= MAX_PERTURBATION_RELATIVE):
+    if not _is_level(relative):
         raise ValueError(f"perturbation level {relative!r}: must be a number from 0 to "
                          f"{MAX_PERTURBATION_RELATIVE:g} (relative to the arm's length; 1e-12 is "
                          "rounding level)")
+    if not _is_level(parameters):
+        raise ValueError(f"parameter perturbation level {parameters!r}: must be a number from 0 "
+                         f"to {MAX_PERTURBATION_RELATIVE:g} (relative to each constant; 0: none)")
 
 
 def member_folder(out_dir: str | os.PathLike[str], index: int) -> Path:
@@ -80,9 +90,15 @@ def member_folder(out_dir: str | os.PathLike[str], index: int) -> Path:
     return Path(out_dir) / ENSEMBLE_FOLDER / f"member-{index:03d}"
 
 
-def member_overrides(index: int, relative: float, seed: int = 0) -> dict[str, Any]:
-    """The configuration keys (dotted) that make member ``index``: its perturbation."""
-    return {"perturbation.relative": float(relative), "perturbation.seed": int(seed) + int(index)}
+def member_overrides(index: int, relative: float, seed: int = 0,
+                     parameters: float = 0.0) -> dict[str, Any]:
+    """The configuration keys (dotted) that make member ``index``: its perturbation
+    (``parameters``: ``perturbation.parameters_relative``, left out when 0)."""
+    keys: dict[str, Any] = {"perturbation.relative": float(relative),
+                            "perturbation.seed": int(seed) + int(index)}
+    if parameters:
+        keys["perturbation.parameters_relative"] = float(parameters)
+    return keys
 
 
 def spread(values: Sequence[float]) -> tuple[float, float, float]:
@@ -170,10 +186,12 @@ def ensemble_comparisons(member_rows: Sequence[Sequence[Comparison]]) -> tuple[C
 
 def member_configs(study: AbstractStudy, members: int, relative: float = DEFAULT_RELATIVE,
                    seed: int = 0, *, config: ConfigLike = None, quick: bool = False,
-                   overrides: Mapping[str, Any] | None = None) -> list[Config]:
+                   overrides: Mapping[str, Any] | None = None,
+                   parameters: float = 0.0) -> list[Config]:
     """The resolved configuration of each member (:func:`member_overrides` over ``overrides``)."""
     return [study_config(study, config, quick=quick,
-                         overrides={**dict(overrides or {}), **member_overrides(i, relative, seed)})
+                         overrides={**dict(overrides or {}),
+                                    **member_overrides(i, relative, seed, parameters)})
             for i in range(members)]
 
 
@@ -215,12 +233,16 @@ def run_ensemble(
     recompute: bool = False,
     progress: bool = True,
     figures: bool = True,
+    parameters: float = 0.0,
 ) -> StudyOutput:
     """Run (or reuse) ``study`` as an ensemble of ``members`` into ``out_dir`` (module docstring).
 
     ``relative``: the perturbation of the initial nodes relative to the
     arm's length (default 1e-12, rounding level; at most 1e-3); ``seed``:
-    member ``i`` uses seed ``seed + i``. The other arguments are
+    member ``i`` uses seed ``seed + i``; ``parameters``: the relative
+    perturbation of the arm's and muscles' physical constants
+    (:class:`~octoarm.io.config.PerturbationConfig`; default 0, none; at
+    most 1e-3). The other arguments are
     :func:`~octoarm.experiments.common.run_study`'s. With ``members`` 1
     this is :func:`run_study`, unperturbed. Otherwise the members are
     written into ``out_dir/ensemble/member-NNN/`` (member 0's figures
@@ -229,7 +251,7 @@ def run_ensemble(
     ``dataset_path`` and ``figures`` are member 0's. A study that reads the
     reach reads its own member's: ``reaching_dataset`` must then be None.
     """
-    check_ensemble(members, relative)
+    check_ensemble(members, relative, parameters)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"ensemble seed {seed!r}: must be a whole number >= 0")
     if members == 1:
@@ -241,7 +263,7 @@ def run_ensemble(
                          "member: each member reads its own reach (leave it out)")
     out = check_output_folder(out_dir)  # before a minute is computed
     cfgs = member_configs(study, members, relative, seed, config=config, quick=quick,
-                          overrides=overrides)
+                          overrides=overrides, parameters=parameters)
     if study.name == "reaching" or study.needs_reaching:
         reaches = _reaching_members(out, cfgs, recompute=recompute and study.name == "reaching",
                                     progress=progress, figures=figures and study.name == "reaching")
@@ -264,6 +286,7 @@ def run_ensemble(
         "ensemble": {
             "members": members,
             "perturbation_relative": float(relative),
+            "parameters_relative": float(parameters),
             "seed": int(seed),
             "percentiles": [LOW_PCT, HIGH_PCT],
             "verdict": "agrees/disagrees only where every member's verdict is the same; "

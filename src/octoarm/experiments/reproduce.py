@@ -157,7 +157,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     ``second_process`` studies in a second process (module docstring).
     ``config``: a configuration merged over every study's packaged one
     (e.g. an arm of fewer segments). ``ensemble``: ``{"members": N, "relative":
-    level, "seed": S}`` runs every study as an ensemble
+    level, "seed": S, "parameters": level}`` (``parameters`` optional) runs every study as an ensemble
     (:func:`~octoarm.experiments.ensemble.run_ensemble`; default one
     unperturbed run). Wall times (s) per study are in ``reproduce_summary.json``.
     """
@@ -165,7 +165,8 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     from octoarm.report.html import write_report
 
     ensemble = dict(ensemble or {})
-    check_ensemble(ensemble.get("members", 1), ensemble.get("relative", 0.0))
+    check_ensemble(ensemble.get("members", 1), ensemble.get("relative", 0.0),
+                   ensemble.get("parameters", 0.0))
     members = ensemble.get("members", 1)
 
     if studies is None:

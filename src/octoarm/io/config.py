@@ -49,8 +49,10 @@ Keys (units in the names; MODEL.md sections in parentheses)::
                    probe), force_split = "each" | "half", static_pressure_load =
                    "with_external" | "configuration_only" (STIFFNESS.md 1-2)
     [study.NAME]   the settings of study NAME (see each *StudyConfig below)
-    [perturbation] relative, seed: a seeded random displacement of the initial nodes
-                   (one member of an ensemble, octoarm.experiments.ensemble); absent: none
+    [perturbation] relative, seed, parameters_relative: a seeded random displacement of
+                   the initial nodes and, as an option, a seeded relative change of the
+                   arm's and muscles' physical constants (one member of an ensemble,
+                   octoarm.experiments.ensemble); absent: none
 """
 
 from __future__ import annotations
@@ -312,8 +314,20 @@ class BentPostureConfig(_Table):
 MAX_PERTURBATION_RELATIVE = 1e-3
 
 
+#: The physical constants ``[perturbation] parameters_relative`` changes, by table: the
+#: arm's geometry, density and drag, the muscles' material. Left alone: the surroundings
+#: (gravity, sea water's density, the surface), numerical settings (the Baumgarte
+#: constants, the force-velocity smoothing) and tabulated curves.
+PERTURBED_PARAMETERS = {
+    "arm": ("length_m", "width_base_m", "width_tip_m", "rest_over_optimal", "rho_arm",
+            "c_tan", "c_per", "node_mass_kg", "muscle_area_m2"),
+    "muscle": ("sigma_max", "v_max_per_lm", "c_visc", "active_modulus", "passive_modulus",
+               "damping_coefficient"),
+}
+
+
 class PerturbationConfig(_Table):
-    """``[perturbation]``: displace the initial nodes at random, for one member of an ensemble.
+    """``[perturbation]``: perturb one member of an ensemble at random, reproducibly.
 
     Every node but the base boundary's (boundaries 1..N, both sides, x and y)
     moves by ``relative * arm.length_m * xi`` (m), ``xi`` standard normal
@@ -322,11 +336,21 @@ class PerturbationConfig(_Table):
     arm is off the area constraint by about ``relative``, which the
     Baumgarte drift control (MODEL.md 7) removes. ``relative`` 1e-12 is
     rounding level; 5e-6 is about 1 um on the 0.24 m reaching arm.
+
+    ``parameters_relative`` (default 0: none) also multiplies each physical
+    constant of :data:`PERTURBED_PARAMETERS` that the configuration sets (every
+    element of an array) by ``1 + parameters_relative * eta``, ``eta``
+    standard normal from a second PCG64 stream of the same seed
+    (``SeedSequence([seed, 1])``), so adding it leaves the nodes' draw as it
+    was. The arm is built from the changed constants: its rest posture is
+    the changed arm's.
     """
 
     relative: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0,
                                      le=MAX_PERTURBATION_RELATIVE)] = 0.0
     seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    parameters_relative: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0,
+                                                le=MAX_PERTURBATION_RELATIVE)] = 0.0
 
 
 class WaveActivationConfig(_Table):
@@ -974,8 +998,8 @@ def build_params(cfg: Config) -> ArmParams:
     force's definition of ``[probe]``."""
     from octoarm.model.params import build_arm, square_arm, tapered_arm
 
-    arm = cfg.arm
-    law = build_muscle_law(cfg.muscle)
+    arm, muscle = perturbed_parameters(cfg)
+    law = build_muscle_law(muscle)
     physics = {name: getattr(arm, name) for name in _keyword_defaults(build_arm)
                if name not in ("muscle_law", "static_pressure_load", "clamp_base")}
     physics["static_pressure_load"] = cfg.probe.static_pressure_load
@@ -990,6 +1014,32 @@ def build_params(cfg: Config) -> ArmParams:
                            muscle_law=law, **physics)
 
     return _built("arm", build)
+
+
+def perturbed_parameters(cfg: Config) -> tuple[ArmConfig, HillMuscleConfig | LinearMuscleConfig]:
+    """``cfg.arm`` and ``cfg.muscle`` with ``[perturbation] parameters_relative`` applied.
+
+    See :class:`PerturbationConfig`: each constant of :data:`PERTURBED_PARAMETERS`
+    that is set, in that order (an array element by element), is multiplied by
+    ``1 + parameters_relative * eta``; unchanged (the same objects) without it.
+    """
+    pert = cfg.perturbation
+    if pert is None or pert.parameters_relative == 0.0:
+        return cfg.arm, cfg.muscle
+    rng = np.random.default_rng(np.random.SeedSequence([pert.seed, 1]))
+
+    def scaled(value):
+        if isinstance(value, tuple):
+            return tuple(scaled(v) for v in value)
+        return float(value) * (1.0 + pert.parameters_relative * rng.standard_normal())
+
+    tables = []
+    for name, table in (("arm", cfg.arm), ("muscle", cfg.muscle)):
+        fields = type(table).model_fields
+        update = {key: scaled(getattr(table, key)) for key in PERTURBED_PARAMETERS[name]
+                  if key in fields and getattr(table, key) is not None}
+        tables.append(table.model_copy(update=update))
+    return tables[0], tables[1]
 
 
 def build_initial_state(cfg: Config, params: ArmParams) -> ArmState:
@@ -1100,6 +1150,7 @@ __all__ = [
     "ALL_SECTIONS",
     "MAX_PERTURBATION_RELATIVE",
     "PACKAGED_CONFIGS",
+    "PERTURBED_PARAMETERS",
     "SECTIONS",
     "ArmConfig",
     "ArmShape",
@@ -1142,6 +1193,7 @@ __all__ = [
     "packaged_config",
     "packaged_config_path",
     "parse_config",
+    "perturbed_parameters",
     "perturbed_state",
     "read_toml",
     "resolve_reference",

@@ -75,6 +75,12 @@ def _verdict(row) -> str:
     return _agree(row.agrees)
 
 
+def _parameters_clause(ensemble: Mapping) -> str:
+    """", and its physical constants by LEVEL (relative)" when the ensemble perturbed them."""
+    level = ensemble.get("parameters_relative", 0.0)
+    return f", and its physical constants by {level:g} (relative)" if level else ""
+
+
 def _ensemble_note(outputs: Mapping[str, StudyOutput]) -> str:
     """A paragraph on the ensemble the rows come from ("" for single runs)."""
     runs = {name: o.summary["ensemble"] for name, o in outputs.items()
@@ -84,7 +90,8 @@ def _ensemble_note(outputs: Mapping[str, StudyOutput]) -> str:
     first = next(iter(runs.values()))
     text = (f"Every row of {', '.join(runs)} is an ensemble of {first['members']} members whose "
             f"initial nodes are perturbed by {first['perturbation_relative']:g} of the arm's "
-            f"length (seeds {first['seed']} to {first['seed'] + first['members'] - 1}): the value "
+            f"length{_parameters_clause(first)} (seeds {first['seed']} to "
+            f"{first['seed'] + first['members'] - 1}): the value "
             "is the median over the members, with the 5th to 95th percentile; a row agrees or "
             "disagrees only where every member does, otherwise it is undecided. The figures are "
             "member 0's.")
