@@ -1,5 +1,6 @@
 """The structured exact Jacobian equals forward-mode AD of the accelerations (finite differences too)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,18 +18,32 @@ JACOBIAN_RTOL = 1e-12
 FD_RTOL = 1e-5
 
 
+def _flat_acceleration(params, y, act, ext):
+    """The accelerations (m/s^2) of the stacked state y = (positions m, velocities m/s), flat."""
+    n = y.size // 2
+    shape = (n // 4, 2, 2)
+    return acceleration(params, y[:n].reshape(shape), y[n:].reshape(shape), act, ext).ravel()
+
+
+# Compiled (one kernel per arm size): run op by op they took 3x longer, with the same numbers.
+_dense_jacobian = eqx.filter_jit(jax.jacfwd(_flat_acceleration, argnums=1))
+_structured_jacobian = eqx.filter_jit(acceleration_jacobian)
+_flat_acceleration_jit = eqx.filter_jit(_flat_acceleration)
+
+
 @pytest.mark.parametrize("n_segments", [1, 3, 6])
 def test_structured_jacobian_equals_jacfwd(n_segments, random_arm_state):
     params = tapered_arm(n_segments, length_m=0.012 * n_segments, width_tip_m=0.008)
     pos, vel, act, ext = random_arm_state(params, n_segments)
     n = pos.size
+    assert pos.shape == (n // 4, 2, 2)
 
     def flat_acc(y):
-        return acceleration(params, y[:n].reshape(pos.shape), y[n:].reshape(pos.shape), act, ext).ravel()
+        return _flat_acceleration_jit(params, y, act, ext)
 
     y = jnp.concatenate([pos.ravel(), vel.ravel()])
-    dense = jax.jacfwd(flat_acc)(y)
-    structured = acceleration_jacobian(params, pos, vel, act, ext)
+    dense = _dense_jacobian(params, y, act, ext)
+    structured = _structured_jacobian(params, pos, vel, act, ext)
     scale = float(jnp.abs(dense).max())
     np.testing.assert_allclose(np.asarray(structured) / scale, np.asarray(dense) / scale,
                                atol=JACOBIAN_RTOL)

@@ -9,6 +9,7 @@ pin and energy (f_v = 1) are conserved and the bar keeps its length and
 midpoint. N = 3 segments, 40 ms runs.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -141,34 +142,42 @@ def test_pin_reaction_exerts_no_torque_about_the_bar_midpoint():
                                atol=CANCELLATION_RTOL * float(np.abs(np.asarray(fb.static())).max()))
 
 
-@pytest.mark.parametrize("drift_m", [0.0, 1e-5])
-def test_structured_jacobian_equals_jacfwd_with_a_pinned_base(drift_m):
-    params = pinned(tapered_arm, width_tip_m=0.008)
-    pos, vel, act = pinned_state(params, 3, drift_m=drift_m)
-    ext = jnp.asarray(0.01 * np.random.default_rng(4).standard_normal(pos.shape))
+@eqx.filter_jit
+def _derivatives(params, pos, vel, act, ext, dq, dv, dl):
+    """jacfwd's dense Jacobian, the structured one, the linearisation's acceleration, the
+    acceleration itself, and jvp's and the linearisation's tangents (dq, dv, dl: columns last).
+
+    Compiled once for both drifts (same shapes): op by op it took 3x longer, same numbers.
+    """
     n = pos.size
 
     def flat_acc(y):
         return acceleration(params, y[:n].reshape(pos.shape), y[n:].reshape(pos.shape), act, ext).ravel()
 
-    y = jnp.concatenate([pos.ravel(), vel.ravel()])
-    dense = np.asarray(jax.jacfwd(flat_acc)(y))
-    structured = np.asarray(acceleration_jacobian(params, pos, vel, act, ext))
-    scale = np.abs(dense).max()
-    np.testing.assert_allclose(structured / scale, dense / scale, rtol=0, atol=JACOBIAN_RTOL)
-    assert np.abs(dense[:4]).max() > 1e-3 * scale  # premise: the base rows are not zero
-    lin = linearize_acceleration(params, pos, vel, act, ext)
-    np.testing.assert_allclose(np.asarray(lin.acceleration), np.asarray(flat_acc(y)).reshape(pos.shape),
-                               rtol=0, atol=JACOBIAN_RTOL * float(np.abs(np.asarray(lin.acceleration)).max()))
-    # the load columns too (the linearisation's third input)
-    rng = np.random.default_rng(6)
-    dq, dv, dl = (jnp.asarray(rng.standard_normal(pos.shape + (5,))) * s for s in (1e-3, 1e-2, 1e-2))
-
     def one(a, b, c):
         return jax.jvp(lambda q, w, f: acceleration(params, q, w, act, f), (pos, vel, ext), (a, b, c))[1]
 
-    expected = np.asarray(jax.vmap(one, in_axes=-1, out_axes=-1)(dq, dv, dl))
-    got = np.asarray(lin.apply(dq, dv, dl))
+    y = jnp.concatenate([pos.ravel(), vel.ravel()])
+    lin = linearize_acceleration(params, pos, vel, act, ext)
+    return (jax.jacfwd(flat_acc)(y), acceleration_jacobian(params, pos, vel, act, ext),
+            lin.acceleration, flat_acc(y).reshape(pos.shape),
+            jax.vmap(one, in_axes=-1, out_axes=-1)(dq, dv, dl), lin.apply(dq, dv, dl))
+
+
+@pytest.mark.parametrize("drift_m", [0.0, 1e-5])
+def test_structured_jacobian_equals_jacfwd_with_a_pinned_base(drift_m):
+    params = pinned(tapered_arm, width_tip_m=0.008)
+    pos, vel, act = pinned_state(params, 3, drift_m=drift_m)
+    ext = jnp.asarray(0.01 * np.random.default_rng(4).standard_normal(pos.shape))
+    # the load columns too (the linearisation's third input)
+    rng = np.random.default_rng(6)
+    dq, dv, dl = (jnp.asarray(rng.standard_normal(pos.shape + (5,))) * s for s in (1e-3, 1e-2, 1e-2))
+    dense, structured, lin_acc, acc, expected, got = (
+        np.asarray(a) for a in _derivatives(params, pos, vel, act, ext, dq, dv, dl))
+    scale = np.abs(dense).max()
+    np.testing.assert_allclose(structured / scale, dense / scale, rtol=0, atol=JACOBIAN_RTOL)
+    assert np.abs(dense[:4]).max() > 1e-3 * scale  # premise: the base rows are not zero
+    np.testing.assert_allclose(lin_acc, acc, rtol=0, atol=JACOBIAN_RTOL * float(np.abs(lin_acc).max()))
     np.testing.assert_allclose(got, expected, rtol=0, atol=JACOBIAN_RTOL * np.abs(expected).max())
 
 
