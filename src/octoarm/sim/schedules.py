@@ -12,6 +12,8 @@ every output time).
 * :class:`ConstantActivation` -- any constant vector;
 * :class:`TabulatedActivation` -- piecewise-linear in time between tabulated rows;
 * :class:`CallableActivation` -- a user function of t written with ``jax.numpy``;
+* :class:`CoContractionGain` -- another schedule times a common co-contraction gain g(t),
+  piecewise-linear in time (the impedance-controlled reach, :mod:`octoarm.stiffness.motion`);
 * :class:`SigmoidProfile` -- per-muscle sigmoid ramps, the form the wave and the
   constant schedules are integrated in (:meth:`ActivationSchedule.kernel_form`).
 """
@@ -244,6 +246,42 @@ class CallableActivation(ActivationSchedule):
 
     def __call__(self, t):
         return jnp.asarray(self.fn(t), dtype=jnp.float64)
+
+
+class CoContractionGain(ActivationSchedule):
+    """a(t) = g(t) base(t): every muscle of ``base`` times one gain g >= 0 (1), linear in time
+    between the knots ``times_s`` (s) and held outside them (:mod:`octoarm.stiffness.motion`).
+
+    ``base`` is kept in its :meth:`~ActivationSchedule.kernel_form`, so every gained wave or
+    constant shares one compilation. g = 1 gives ``base``'s values bit for bit. The product is
+    not checked here (``simulate`` checks it at every output time)."""
+
+    base: ActivationSchedule
+    times_s: Float[Array, " K"]
+    gain: Float[Array, " K"]
+
+    def __call__(self, t):
+        return jnp.interp(t, self.times_s, self.gain) * self.base(t)
+
+    @classmethod
+    def build(cls, params: ArmParams, base, times_s, gain) -> CoContractionGain:
+        """Check the knots (1-D, strictly increasing, s) and the gain (one finite value >= 0 per
+        knot) and build; ``base`` is any schedule, constant or callable (:func:`as_schedule`)."""
+        times = np.asarray(times_s, dtype=np.float64)
+        g = np.asarray(gain, dtype=np.float64)
+        if times.ndim != 1 or times.size < 1 or np.any(np.diff(times) <= 0) \
+                or not np.all(np.isfinite(times)):
+            raise ValueError(f"co-contraction gain times_s must be a 1-D strictly increasing "
+                             f"array of finite times (s), got {times_s!r}")
+        if g.shape != times.shape:
+            raise ValueError(f"co-contraction gain must have one value per knot ({times.size}), "
+                             f"got shape {g.shape}")
+        bad = ~np.isfinite(g) | (g < 0)
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"co-contraction gain must be finite and >= 0; knot {i} "
+                             f"(t = {times[i]:g} s) has {g[i]!r}")
+        return cls(as_schedule(params, base).kernel_form(), jnp.asarray(times), jnp.asarray(g))
 
 
 def as_schedule(params: ArmParams, schedule) -> ActivationSchedule:
