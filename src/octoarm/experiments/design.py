@@ -20,10 +20,8 @@ set of the parameterisation).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -196,29 +194,16 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
                             initial_theta=np.full(p, min(d["initial_activation"], 1.0)),
                             max_evaluations=d["max_evaluations"],
                             min_activation=d["min_activation"])
-    sites = [t.site for t in targets]
-    model = OctopusArmModel(params)
-    settings = ProbeSettings(force_n=c["force_n"], interval_s=c["interval_s"])
-
-    def check(positions, activation):
-        pos = jnp.asarray(positions)
-        return measure_stiffness(model, ArmState(pos[None], jnp.zeros_like(pos)[None]),
-                                 jnp.asarray(activation)[None], sites, settings, progress=False)
-
-    def compile_check():
-        # the check's kernel compiled while the design solves (compiling is one core's work):
-        # a probe of the starting posture, of the same shapes, so that the check reuses it
-        with contextlib.suppress(Exception):  # the check itself reports any failure
-            check(problem.initial_positions, basis.matrix @ problem.initial_theta)
-
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        warm = pool.submit(compile_check)
-        result = design_activations(problem, tol=DESIGN_TOL)
-        design_s = time.perf_counter() - t0
-        warm.result()
+    result = design_activations(problem, tol=DESIGN_TOL)
+    design_s = time.perf_counter() - t0
+    sites = [t.site for t in targets]
+    state = ArmState(jnp.asarray(result.positions)[None], jnp.zeros_like(jnp.asarray(
+        result.positions))[None])
     t1 = time.perf_counter()
-    field = check(result.positions, result.activation)
+    field = measure_stiffness(OctopusArmModel(params), state, jnp.asarray(result.activation)[None],
+                              sites, ProbeSettings(force_n=c["force_n"], interval_s=c["interval_s"]),
+                              progress=False)
     check_s = time.perf_counter() - t1
     k_probe = np.asarray(field.K[0])
     probe_err = [float(np.linalg.norm(k_probe[i] - result.K_translational[i])
