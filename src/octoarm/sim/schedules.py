@@ -253,8 +253,9 @@ class CoContractionGain(ActivationSchedule):
     between the knots ``times_s`` (s) and held outside them (:mod:`octoarm.stiffness.motion`).
 
     ``base`` is kept in its :meth:`~ActivationSchedule.kernel_form`, so every gained wave or
-    constant shares one compilation. g = 1 gives ``base``'s values bit for bit. The product is
-    not checked here (``simulate`` checks it at every output time)."""
+    constant shares one compilation. g = 1 gives the values of that kernel form (what
+    ``simulate`` integrates for ``base`` itself) bit for bit. The product is not checked here
+    (``simulate`` checks it at every output time)."""
 
     base: ActivationSchedule
     times_s: Float[Array, " K"]
