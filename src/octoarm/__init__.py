@@ -61,6 +61,7 @@ _API: dict[str, str] = {
     "ConstantActivation": "octoarm.sim.schedules",
     "TabulatedActivation": "octoarm.sim.schedules",
     "CallableActivation": "octoarm.sim.schedules",
+    "CoContractionGain": "octoarm.sim.schedules",
     "GrowthRates": "octoarm.sim.sensitivity",
     "trajectory_growth": "octoarm.sim.sensitivity",
     # stiffness
@@ -82,6 +83,18 @@ _API: dict[str, str] = {
     "relaxed_limit": "octoarm.stiffness.limits",
     "ProbeSweep": "octoarm.stiffness.sweep",
     "probe_sweep": "octoarm.stiffness.sweep",
+    # impedance: the 3x3 K, B and inertia, design for a target, the reachable set, motions
+    "PointImpedance": "octoarm.stiffness.impedance",
+    "point_impedance": "octoarm.stiffness.impedance",
+    "probe_impedance": "octoarm.stiffness.impedance",
+    "DesignProblem": "octoarm.stiffness.design",
+    "DesignResult": "octoarm.stiffness.design",
+    "design_activations": "octoarm.stiffness.design",
+    "ReachableSet": "octoarm.stiffness.reachable",
+    "reachable_impedance": "octoarm.stiffness.reachable",
+    "StiffnessMeasure": "octoarm.stiffness.motion",
+    "stiffness_along": "octoarm.stiffness.motion",
+    "quasi_static_gains": "octoarm.stiffness.motion",
     # results
     "write_dataset": "octoarm.io.netcdf",
     "read_dataset": "octoarm.io.netcdf",
@@ -91,6 +104,7 @@ _API: dict[str, str] = {
     "get_study": "octoarm.experiments.registry",
     "run_study": "octoarm.experiments.common",
     "StudyOutput": "octoarm.experiments.common",
+    "run_ensemble": "octoarm.experiments.ensemble",
 }
 
 __all__ = ["__version__", *_API]
@@ -111,6 +125,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
     from octoarm.experiments.common import StudyOutput, run_study
+    from octoarm.experiments.ensemble import run_ensemble
     from octoarm.experiments.registry import STUDIES, get_study
     from octoarm.io.config import (
         Config,
@@ -144,16 +159,20 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
     from octoarm.sim.sensitivity import GrowthRates, trajectory_growth
     from octoarm.sim.schedules import (
         CallableActivation,
+        CoContractionGain,
         ConstantActivation,
         TabulatedActivation,
         TravellingWave,
     )
     from octoarm.sim.simulate import SimulationUnstable, Trajectory, simulate, simulate_batch
+    from octoarm.stiffness.design import DesignProblem, DesignResult, design_activations
     from octoarm.stiffness.ellipse import ellipse_metrics
+    from octoarm.stiffness.impedance import PointImpedance, point_impedance, probe_impedance
     from octoarm.stiffness.fit import fit_stiffness
     from octoarm.stiffness.interface import ForceSplit, OctopusArmModel, ProbeableModel
     from octoarm.stiffness.limits import instantaneous_limit, relaxed_limit
     from octoarm.stiffness.linear import linear_response_stiffness
+    from octoarm.stiffness.motion import StiffnessMeasure, quasi_static_gains, stiffness_along
     from octoarm.stiffness.probe import (
         ProbeResult,
         ProbeSettings,
@@ -164,4 +183,5 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
         probe,
         stiffness_field,
     )
+    from octoarm.stiffness.reachable import ReachableSet, reachable_impedance
     from octoarm.stiffness.sweep import ProbeSweep, probe_sweep
