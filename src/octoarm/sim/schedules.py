@@ -258,8 +258,8 @@ class CoContractionGain(ActivationSchedule):
     (``simulate`` checks it at every output time)."""
 
     base: ActivationSchedule
-    times_s: Float[Array, " K"]
-    gain: Float[Array, " K"]
+    times_s: Float[Array, " n_knots"]
+    gain: Float[Array, " n_knots"]
 
     def __call__(self, t):
         return jnp.interp(t, self.times_s, self.gain) * self.base(t)

@@ -33,7 +33,7 @@ continued from the previous knot's posture) and solve the scalar equation
 for g in (0, 1 / max a_r(t_i)] (so that a <= 1). Since m is nearly
 proportional to g, the iteration is the secant method on log m against
 log g, started from the scaling estimate g_1 = g_0 m*_i / m(g_0) (exact when
-e = 0: then it converges in one step). It stops when |log(m / m*)| < tol.
+e = 0: then it converges in one step). It stops when ``abs(log(m / m*)) < tol``.
 
 What the design neglects: the arm in motion is not at q*(a(t)). It lags
 behind the quasi-static posture (inertia, water drag, the muscles' damping),
@@ -154,7 +154,7 @@ def quasi_static_gains(
     of g_i a_r(t_i) equals ``target`` (K,) (units of ``measure``). ``initial_positions``
     ((N+1, 2, 2) m) starts Newton's method at the first knot; each knot starts from the last
     posture. ``min_gain`` > 0 and 1 / max a_r(t_i) bound the gain; ``tol`` on
-    |log(m / m*)|. Raises :class:`~octoarm.model.equilibrium.EquilibriumError` naming the
+    ``abs(log(m / m*))``. Raises :class:`~octoarm.model.equilibrium.EquilibriumError` naming the
     knot and gain where the arm holds no posture."""
     require_x64("quasi_static_gains")
     times = np.asarray(times_s, dtype=np.float64)
