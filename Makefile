@@ -32,15 +32,21 @@ $(STAMP): pyproject.toml constraints.txt | $(PY)
 reproduce: $(STAMP)
 	$(VENV)/bin/octoarm reproduce -o out
 
+# The suite runs on TEST_WORKERS processes (pytest-xdist), one test file per process at a
+# time so a file's shared fixtures are built once; most tests are single-threaded JAX
+# compilation. TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
+PYTEST_PARALLEL = -n $(TEST_WORKERS) --dist loadfile
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_PARALLEL)
 	$(MAKE) --no-print-directory test-newest
 
 # The fast part of the suite on the newest Python the package claims, when it is installed.
 test-newest:
 	@if [ -n "$(NEWEST_PYTHON)" ]; then \
 	  $(MAKE) --no-print-directory $(NEWEST_STAMP) && \
-	  $(NEWEST_VENV)/bin/python -m pytest -q -m "not slow" -p no:cacheprovider \
+	  $(NEWEST_VENV)/bin/python -m pytest -q -m "not slow" -p no:cacheprovider $(PYTEST_PARALLEL) \
 	    tests/test_package.py tests/test_config_cli.py tests/test_api.py tests/test_fit_ellipse.py \
 	    tests/test_model.py; \
 	else echo "test-newest: no Python 3.13 found, skipped"; fi
