@@ -10,6 +10,7 @@ import xarray as xr
 
 from octoarm.io.config import build_control, build_run
 from octoarm.sim.simulate import simulate
+from octoarm.sweeps.combine import combine, write_combined
 from octoarm.sweeps.engine import FAILED, OUTCOME_FILE, point_folder, run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
@@ -32,6 +33,9 @@ def test_serial_sweep_records_failures_resumes_and_reuses(tmp_path):
     assert indices == [1, 3] and "initial.radius_m = 0.004 must exceed half the local width" in message
 
     ds = xr.open_dataset(tmp_path / "sweep.nc", engine="h5netcdf").load()
+    # combined from what the points returned, it is the dataset combined from their files
+    reread = write_combined(combine(sweep, tmp_path), tmp_path / "reread")
+    xr.testing.assert_identical(xr.open_dataset(reread, engine="h5netcdf").load(), ds)
     assert ds["tip_position"].dims[:2] == ("activation.travel_time_s", "initial.radius_m")
     assert ds["tip_position"].shape == (2, 2, 6, 2)
     assert ds["failed"].values.tolist() == [[False, True], [False, True]]

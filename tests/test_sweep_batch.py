@@ -10,6 +10,7 @@ import json
 import numpy as np
 import xarray as xr
 
+from octoarm.sweeps.combine import combine, write_combined
 from octoarm.sweeps.engine import OUTCOME_FILE, batch_key, batches, point_folder, run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
@@ -63,6 +64,9 @@ def test_batched_sweep_equals_the_per_point_sweep_and_resumes(tmp_path):
     assert np.max(np.abs(tan[0] - tan[1])) > 1e-3 * np.max(np.abs(tan))
     np.testing.assert_array_equal(a["config_toml"].values, b["config_toml"].values)
     assert not b["failed"].values.any()
+    # combined from what the batch returned, it is the dataset combined from the points' files
+    reread = write_combined(combine(sweep, tmp_path / "batched"), tmp_path / "reread")
+    xr.testing.assert_identical(xr.open_dataset(reread, engine="h5netcdf").load(), b)
 
     # each point has its own result and outcome: a lost outcome is taken from its result
     # (reused), a lost result is recomputed (alone), a rerun computes nothing

@@ -111,6 +111,9 @@ class StudyOutput:
     ``<name>_summary.json``). ``comparisons``: rows for the report's table.
     ``reused``: True when the netCDF file was already current and was read
     back instead of recomputed. ``config``: the resolved configuration.
+    ``dataset``: the study's dataset as a reader of ``dataset_path`` loads it
+    (in memory, so a caller that needs it, such as a sweep, need not read
+    the file back), or None.
     """
 
     name: str
@@ -120,6 +123,7 @@ class StudyOutput:
     comparisons: tuple[Comparison, ...]
     reused: bool = False
     config: Config | None = None
+    dataset: xr.Dataset | None = dataclasses.field(default=None, repr=False, compare=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -448,7 +452,7 @@ def run_study(
         figs = (_drawn_figures(out, study.name, ds, path) if reused and not recompute
                 else None) or study.figures(ds, out)
         _record_figures(out, study.name, ds, figs)
-    return StudyOutput(study.name, path, figs, summary, comparisons, reused, cfg)
+    return StudyOutput(study.name, path, figs, summary, comparisons, reused, cfg, ds)
 
 
 # --------------------------------------------------------------------------- figures reused

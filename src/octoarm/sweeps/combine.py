@@ -50,20 +50,41 @@ def config_value(config: Mapping[str, Any], key: str) -> Any:
     return node
 
 
-def _point_dataset(sweep: Sweep, point: Point, out: Path) -> tuple[xr.Dataset | None, str]:
+def _kept_names(ds: xr.Dataset, quantities: tuple[str, ...] | list[str]) -> list[str]:
+    """The variables a sweep keeps of a point's result: ``quantities``, or every numeric one."""
+    return list(quantities) or [str(n) for n, v in ds.data_vars.items() if v.dtype.kind in "biuf"]
+
+
+def point_data(ds: xr.Dataset, quantities: tuple[str, ...] | list[str]) -> xr.Dataset:
+    """What a sweep keeps of a point's result ``ds``: its kept variables and ``config_toml``.
+
+    Where ``ds`` lacks one of ``quantities``, ``ds`` whole (its attributes
+    but ``config_toml`` dropped), so that :func:`combine` names what it has.
+    """
+    names = _kept_names(ds, quantities)
+    kept = ds if any(q not in ds.data_vars for q in names) else ds[names]
+    kept = kept.copy()
+    kept.attrs = {"config_toml": ds.attrs.get("config_toml", "")}
+    return kept
+
+
+def _point_dataset(sweep: Sweep, point: Point, out: Path,
+                   given: Mapping[int, xr.Dataset]) -> tuple[xr.Dataset | None, str]:
     """A point's kept variables (None if it failed) and its error message."""
     from octoarm.io.netcdf import read_dataset
 
-    folder = point_folder(out, point)
-    try:
-        record = json.loads((folder / OUTCOME_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None, "not run"
-    if record.get("status") == FAILED:
-        return None, record.get("error") or "failed"
-    ds = read_dataset(folder / record["result"])
-    names = list(sweep.quantities) or [n for n, v in ds.data_vars.items()
-                                       if v.dtype.kind in "biuf"]
+    if point.index in given:
+        ds = given[point.index]
+    else:
+        folder = point_folder(out, point)
+        try:
+            record = json.loads((folder / OUTCOME_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None, "not run"
+        if record.get("status") == FAILED:
+            return None, record.get("error") or "failed"
+        ds = read_dataset(folder / record["result"])
+    names = _kept_names(ds, sweep.quantities)
     missing = [q for q in names if q not in ds.data_vars]
     if missing:
         raise ValueError(f"summary.quantities names {missing}, which the {sweep.run} result "
@@ -73,10 +94,17 @@ def _point_dataset(sweep: Sweep, point: Point, out: Path) -> tuple[xr.Dataset | 
     return kept, ""
 
 
-def combine(sweep: Sweep, out: str | os.PathLike[str]) -> xr.Dataset:
-    """The combined dataset of the sweep's points in ``out`` (see the module docstring)."""
+def combine(sweep: Sweep, out: str | os.PathLike[str],
+            results: Mapping[int, xr.Dataset] | None = None) -> xr.Dataset:
+    """The combined dataset of the sweep's points in ``out`` (see the module docstring).
+
+    ``results``: point index -> that point's result as its file reads
+    (:func:`point_data` of it will do), for the points just computed; every
+    other point is read from ``out`` (its ``outcome.json`` and result file).
+    """
     out = Path(out)
-    read = [_point_dataset(sweep, p, out) for p in sweep.points]
+    given = {} if results is None else results
+    read = [_point_dataset(sweep, p, out, given) for p in sweep.points]
     template = next((ds for ds, _ in read if ds is not None), None)
     parts = []
     for (ds, _), point in zip(read, sweep.points):
@@ -214,4 +242,5 @@ def summary_figures(sweep: Sweep, ds: xr.Dataset, out: str | os.PathLike[str]) -
     return written
 
 
-__all__ = ["POINT", "combine", "config_value", "key_units", "summary_figures", "write_combined"]
+__all__ = ["POINT", "combine", "config_value", "key_units", "point_data", "summary_figures",
+           "write_combined"]

@@ -63,6 +63,9 @@ class PointTask:
 
     ``config``: the point's resolved configuration (``Config.to_dict()``);
     ``folder``: its result folder (on a file system the worker sees).
+    ``quantities``: the result variables the sweep keeps, returned with the
+    outcome (:attr:`PointOutcome.data`) so that combining the sweep need not
+    read the file back (``()``: every numeric variable; None: return none).
     """
 
     index: int
@@ -70,11 +73,18 @@ class PointTask:
     config: dict[str, Any]
     folder: str
     recompute: bool = False
+    quantities: tuple[str, ...] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class PointOutcome:
-    """What became of one point: ``status`` (computed, reused, failed), its result file, its error."""
+    """What became of one point: ``status`` (computed, reused, failed), its result file, its error.
+
+    ``data``: the kept variables of the point's result as its file reads
+    (:func:`~octoarm.sweeps.combine.point_data`), when the task asked for
+    them (:attr:`PointTask.quantities`) and the point did not fail; not part
+    of the recorded outcome.
+    """
 
     index: int
     status: str
@@ -82,13 +92,17 @@ class PointOutcome:
     error: str | None = None
     seconds: float = 0.0
     code_version: str = ""
+    data: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The recorded outcome (``outcome.json``): every field but ``data``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "data"}
 
 
-def _simulate_point(cfg, folder: Path, recompute: bool) -> tuple[Path, bool]:
-    """One simulation (what ``octoarm simulate`` runs) into ``folder/simulate.nc``, or reused."""
+def _simulate_point(cfg, folder: Path, recompute: bool):
+    """One simulation (what ``octoarm simulate`` runs) into ``folder/simulate.nc``, or reused.
+
+    Returns ``(path, reused, dataset)``, the dataset as the file reads."""
     from octoarm.experiments.common import reuse_or_compute
     from octoarm.io.config import build_control, build_run
     from octoarm.io.trajectory import activation_front, trajectory_to_dataset
@@ -104,8 +118,17 @@ def _simulate_point(cfg, folder: Path, recompute: bool) -> tuple[Path, bool]:
                                      front_arc_position=activation_front(schedule, times))
 
     path = folder / SIMULATE_FILE
-    _, reused = reuse_or_compute(path, config, compute, recompute=recompute)
-    return path, reused
+    ds, reused = reuse_or_compute(path, config, compute, recompute=recompute)
+    return path, reused, ds
+
+
+def _data(task: PointTask, ds) -> Any:
+    """What the outcome of ``task`` carries of its result ``ds`` (None: nothing asked)."""
+    if task.quantities is None or ds is None:
+        return None
+    from octoarm.sweeps.combine import point_data
+
+    return point_data(ds, task.quantities)
 
 
 def run_point(task: PointTask) -> PointOutcome:
@@ -126,16 +149,17 @@ def run_point(task: PointTask) -> PointOutcome:
     try:
         cfg = parse_config(task.config)
         if task.run == SIMULATE:
-            path, reused = _simulate_point(cfg, folder, task.recompute)
+            path, reused, ds = _simulate_point(cfg, folder, task.recompute)
         else:
             from octoarm.experiments.common import run_study
             from octoarm.experiments.registry import get_study
 
             out = run_study(get_study(task.run), folder, config=cfg, recompute=task.recompute,
                             progress=False, figures=False)
-            path, reused = out.dataset_path, out.reused
+            path, reused, ds = out.dataset_path, out.reused, out.dataset
         outcome = PointOutcome(task.index, REUSED if reused else COMPUTED, path.name,
-                               seconds=time.perf_counter() - start, code_version=code_version())
+                               seconds=time.perf_counter() - start, code_version=code_version(),
+                               data=_data(task, ds))
     except Float64Required:
         raise
     except Exception as err:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
@@ -336,15 +360,17 @@ def run_batch(tasks: tuple[PointTask, ...]) -> list[PointOutcome]:
             if task.run == SIMULATE:
                 from octoarm.experiments.common import reuse_or_compute
 
-                reuse_or_compute(path, cfg.to_dict(), lambda ds=ds: ds, recompute=True)
+                written, _ = reuse_or_compute(path, cfg.to_dict(), lambda ds=ds: ds,
+                                              recompute=True)
             else:
                 from octoarm.experiments.common import run_study
                 from octoarm.experiments.registry import get_study
 
-                path = run_study(get_study(task.run), task.folder, config=cfg, recompute=True,
-                                 progress=False, figures=False, dataset=ds).dataset_path
+                study = run_study(get_study(task.run), task.folder, config=cfg, recompute=True,
+                                  progress=False, figures=False, dataset=ds)
+                path, written = study.dataset_path, study.dataset
             outcome = PointOutcome(task.index, COMPUTED, path.name, seconds=share,
-                                   code_version=code_version())
+                                   code_version=code_version(), data=_data(task, written))
         except Float64Required:
             raise
         except Exception as err:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
@@ -445,7 +471,7 @@ def execute(sweep: Sweep, out: str | os.PathLike[str],
     futures = {}
     for unit in units:
         tasks = tuple(PointTask(p.index, p.run, p.config.to_dict(), str(point_folder(out, p)),
-                                recompute) for p in unit)
+                                recompute, tuple(sweep.quantities)) for p in unit)
         if len(tasks) == 1:
             futures[executor.submit(run_point, tasks[0])] = unit
         else:
@@ -521,9 +547,14 @@ def run_sweep(
             executor = executor()
         outcomes = execute(sweep, out, executor, points=todo, recompute=recompute,
                            progress=progress, batch_size=batch_size)
-    every = tuple(outcomes.get(p.index) or _recorded(out, p) for p in sweep.points)
+    # the points run now are combined from what their workers returned (the very values their
+    # files hold, decoded once when written); only the points reused from disk are read
+    data = {i: o.data for i, o in outcomes.items() if o.data is not None}
+    every = tuple(dataclasses.replace(outcomes[p.index], data=None) if p.index in outcomes
+                  else _recorded(out, p) for p in sweep.points)
     summary = summarise(every, len(todo))
-    ds = combine(sweep, out)
+    ds = combine(sweep, out, data)
+    del data
     path = write_combined(ds, out, zarr=zarr)
     figs = tuple(summary_figures(sweep, ds, out)) if figures and summary["failed"] < len(every) else ()
     summary = {**summary, "dataset": str(path), "figures": [str(f) for f in figs]}
