@@ -495,7 +495,7 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
         # the checksum of the values as a reader decodes them (declared fill values become NaN),
         # added to the encoded file in place: encoding again would double the cost (per-variable
         # HDF5 overhead, about 10 ms a variable, is most of a small result's write)
-        buffer = io.BytesIO(prepared.to_netcdf(engine="h5netcdf"))
+        buffer = io.BytesIO(_index_coordinates_first(prepared).to_netcdf(engine="h5netcdf"))
         decoded = xr.load_dataset(buffer, engine="h5netcdf")
         checksum = data_checksum(decoded)
         buffer.seek(0)
@@ -503,6 +503,23 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
             encoded_file.attrs[CHECKSUM_ATTR] = checksum
     decoded.attrs[CHECKSUM_ATTR] = checksum
     return buffer.getvalue(), decoded
+
+
+def _index_coordinates_first(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` with its dimension coordinates first among its variables (the same dataset).
+
+    h5netcdf writes a dimension as a placeholder scale until its coordinate
+    variable comes, then detaches it from every variable already written
+    and attaches the coordinate instead; written first, the coordinates are
+    attached once (measured: the write of a reaching result 15 to 25 % faster).
+    A reader gets the same dataset either way.
+    """
+    first = [name for name in ds.variables if name in ds.dims]
+    if list(ds.variables)[:len(first)] == first:
+        return ds
+    order = first + [name for name in ds.variables if name not in ds.dims]
+    out = xr.Dataset({name: ds.variables[name] for name in order}, attrs=ds.attrs)
+    return out.set_coords([name for name in ds.coords if name in out.data_vars])
 
 
 def read_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
