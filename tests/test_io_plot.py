@@ -204,10 +204,41 @@ def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Pa
                            {"units": "m", "_FillValue": np.nan}),
         bend_site=("time", np.array([-1, 0, 1, -1]), {"units": "1", "_FillValue": -1}),
     )
-    returned = netcdf.write_and_load(ds, tmp_path / "run.nc", CONFIG)
-    read = read_result(tmp_path / "run.nc")
-    xr.testing.assert_identical(returned, read)
-    assert returned.attrs[netcdf.CHECKSUM_ATTR] == netcdf.data_checksum(read)
+    ds = ds.assign(
+        has_bend=("time", np.array([0, 1, 1, 0], dtype=np.int8),
+                  {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "no yes"}),
+        bent=("time", np.array([False, True, True, False])),
+        case=("site", np.array(["base", "middle", "tip"])),
+    ).assign_coords(site_arc=("site", np.array([0.0, 0.04, 0.08]), {"units": "m"}),
+                    label=("site", np.array(["a", "bb", "ccc"])),
+                    row=("row", np.array(["x", "y"])))
+    ds = ds.assign_attrs(one=np.array([2.5]), empty="", count=3)
+    # the returned dataset is made in memory (xarray's coders, no HDF5 read) for plain
+    # variables, decoded from the encoded file otherwise (here: a compressed variable)
+    compressed = ds.copy()
+    compressed["stiffness"].encoding = {"zlib": True, "complevel": 4}
+    assert netcdf._decodes_in_memory(netcdf.prepare_dataset(ds, CONFIG))
+    assert not netcdf._decodes_in_memory(netcdf.prepare_dataset(compressed, CONFIG))
+    for case, data in (("plain", ds), ("compressed", compressed)):
+        path = tmp_path / f"{case}.nc"
+        returned = netcdf.write_and_load(data, path, CONFIG)
+        read = read_result(path)
+        xr.testing.assert_identical(returned, read)
+        assert returned.attrs[netcdf.CHECKSUM_ATTR] == netcdf.data_checksum(read)
+        assert list(returned.variables) == list(read.variables)  # the order too
+        assert list(returned.attrs) == list(read.attrs)
+        assert {k: type(v) for k, v in returned.attrs.items()} == \
+            {k: type(v) for k, v in read.attrs.items()}
+        for name, variable in read.variables.items():
+            mine = returned[name]
+            assert mine.dtype == variable.dtype, name
+            assert {k: type(v) for k, v in mine.attrs.items()} == \
+                {k: type(v) for k, v in variable.attrs.items()}, name
+            for key in ("dtype", "coordinates"):  # what writing it again uses
+                assert mine.encoding.get(key) == variable.encoding.get(key), (name, key)
+            fill, read_fill = mine.encoding.get("_FillValue"), variable.encoding.get("_FillValue")
+            assert type(fill) is type(read_fill) and (fill is None or np.array_equal(
+                fill, read_fill, equal_nan=True)), name
 
 
 def test_every_file_gets_the_cf_global_attributes(tmp_path: Path) -> None:

@@ -486,16 +486,24 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
             allow_nonfinite: Iterable[str]) -> tuple[bytes, xr.Dataset]:
     """Check and encode ``ds`` as netCDF4 bytes: ``(the bytes, the dataset they decode to)``."""
     check_finite(ds, allow_nonfinite)
-    prepared = prepare_dataset(ds, config)
+    prepared = _index_coordinates_first(prepare_dataset(ds, config))
     # Encoded in memory, then written with plain file I/O: a full disk is then a clean OSError,
     # not an HDF5 file left half-open (whose later garbage collection can crash the interpreter).
     # In memory, xarray must not take a Dask-distributed lock named after a BytesIO (inside a
     # sweep's worker it would): the synchronous scheduler gives it a plain threading lock.
     with _local_locks():
+        if _decodes_in_memory(prepared):
+            # the dataset a reader decodes, by xarray's own coders without HDF5 (h5netcdf costs
+            # about 10 ms a variable to decode, as much again as to encode); the checksum of its
+            # values is then written with the file, which is encoded once
+            decoded = _as_read(prepared)
+            checksum = data_checksum(decoded)
+            encoded = prepared.assign_attrs({CHECKSUM_ATTR: checksum}).to_netcdf(engine="h5netcdf")
+            decoded.attrs[CHECKSUM_ATTR] = checksum
+            return bytes(encoded), decoded
         # the checksum of the values as a reader decodes them (declared fill values become NaN),
-        # added to the encoded file in place: encoding again would double the cost (per-variable
-        # HDF5 overhead, about 10 ms a variable, is most of a small result's write)
-        buffer = io.BytesIO(_index_coordinates_first(prepared).to_netcdf(engine="h5netcdf"))
+        # added to the encoded file in place: encoding again would double the cost
+        buffer = io.BytesIO(prepared.to_netcdf(engine="h5netcdf"))
         decoded = xr.load_dataset(buffer, engine="h5netcdf")
         checksum = data_checksum(decoded)
         buffer.seek(0)
@@ -503,6 +511,96 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
             encoded_file.attrs[CHECKSUM_ATTR] = checksum
     decoded.attrs[CHECKSUM_ATTR] = checksum
     return buffer.getvalue(), decoded
+
+
+#: Encoding keys a variable may carry for :func:`_as_read` to decode it in memory, with the
+#: values that ask for nothing beyond a plain contiguous variable (None: any value); the keys
+#: xarray's reader sets on a variable it read, so that a result read back and written again
+#: qualifies. Anything else (compression, chunks, scale and offset, time units) is decoded from
+#: the encoded file itself.
+_PLAIN_ENCODING: dict[str, Any] = {
+    "dtype": None, "_FillValue": None, "coordinates": None, "source": None,
+    "original_shape": None, "preferred_chunks": None, "contiguous": True, "chunksizes": None,
+    "zlib": False, "szip": False, "bzip2": False, "blosc": False, "zstd": False,
+    "shuffle": False, "fletcher32": False,
+}
+
+
+def _plain_attr(value: Any) -> bool:
+    return (isinstance(value, str | int | float)
+            or (isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "iuf"))
+
+
+def _decodes_in_memory(ds: xr.Dataset) -> bool:
+    """Whether :func:`_as_read` gives what reading ``ds``'s file gives: numbers, booleans and
+    unicode text in plain contiguous variables, attributes as :func:`netcdf_attr` makes them."""
+    if not all(_plain_attr(v) for v in ds.attrs.values()):
+        return False
+    for variable in ds.variables.values():
+        if variable.dtype.kind not in "biufU":
+            return False
+        if not all(_plain_attr(v) for v in variable.attrs.values()):
+            return False
+        for key, value in variable.encoding.items():
+            if key not in _PLAIN_ENCODING or (_PLAIN_ENCODING[key] is not None
+                                              and value != _PLAIN_ENCODING[key]):
+                return False
+        if "dtype" in variable.encoding and np.dtype(variable.encoding["dtype"]).kind not in "biufU":
+            return False
+    return True
+
+
+def _as_stored_attr(value: Any) -> Any:
+    """An attribute value as h5netcdf reads it back: Python numbers and one-element arrays
+    become NumPy scalars."""
+    if isinstance(value, np.ndarray) and value.size == 1:
+        return value.reshape(())[()]
+    if isinstance(value, bool):  # pragma: no cover - netcdf_attr makes booleans integers
+        return np.int8(value)
+    if isinstance(value, int):
+        return np.int64(value)
+    if isinstance(value, float):
+        return np.float64(value)
+    return value
+
+
+def _as_read(prepared: xr.Dataset) -> xr.Dataset:
+    """The dataset xarray's h5netcdf reader loads from the file of ``prepared``, made in memory.
+
+    The steps of the write (``to_netcdf``: coordinates, CF encoding, the
+    netCDF4 string coding, the fill value stored in the variable's type)
+    and of the read (CF decoding, data variables then coordinates in file
+    order) by xarray's own functions; HDF5 stores numbers bit for bit, so
+    only its cost is left out. For the datasets of :func:`_decodes_in_memory`;
+    ``tests/test_io_plot.py`` checks it against reading the file.
+    """
+    from xarray import conventions
+    from xarray.backends.common import ensure_dtype_not_object
+    from xarray.backends.netCDF4_ import _encode_nc4_variable
+
+    variables, attrs = conventions.encode_dataset_coordinates(prepared)
+    variables, attrs = conventions.cf_encoder(variables, attrs)
+    stored = {}
+    for name, variable in variables.items():
+        variable = _encode_nc4_variable(ensure_dtype_not_object(variable, name=name), name=name)
+        values = np.asarray(variable.values)
+        var_attrs = {k: _as_stored_attr(v) for k, v in variable.attrs.items()}
+        if "_FillValue" in var_attrs:
+            var_attrs["_FillValue"] = np.asarray(var_attrs["_FillValue"], dtype=values.dtype)[()]
+        dtype = values.dtype
+        if values.dtype.kind in "OU":  # stored as variable-length text, which h5py reads as objects
+            values, dtype = values.astype(object), str
+        stored[name] = xr.Variable(variable.dims, values, var_attrs,
+                                   {"dtype": dtype, "contiguous": True, "chunksizes": None,
+                                    "original_shape": values.shape})
+    decoded, global_attrs, coord_names = conventions.decode_cf_variables(
+        stored, {k: _as_stored_attr(v) for k, v in attrs.items()})
+    data_vars = {k: v for k, v in decoded.items()
+                 if k not in coord_names and v.dims != (k,)}
+    coords = {k: v for k, v in decoded.items() if k not in data_vars}
+    out = xr.Dataset(data_vars, coords=coords, attrs=global_attrs)
+    out.encoding = {"unlimited_dims": set()}
+    return out
 
 
 def _index_coordinates_first(ds: xr.Dataset) -> xr.Dataset:
