@@ -56,7 +56,9 @@ def test_batched_sweep_equals_the_per_point_sweep_and_resumes(tmp_path):
     for name in STIFFNESS:
         ref = a[name].values
         worst[name] = float(np.max(np.abs(b[name].values - ref)) / np.max(np.abs(ref)))
-    # positions to ~1e-15 m on a 0.04 m arm; K through dx ~1e-7 m, so ~1e-12 relative
+    # positions to ~1e-15 m on a 0.04 m arm; K through dx ~1e-7 m, so ~1e-12 relative. These
+    # 0.05 s reaches do not amplify rounding; a longer reach that does carries its amplification
+    # into both runs alike (docs/sweeps.md, "Batched points": 1.3e-8 in the benchmark's sweep)
     assert max(worst.values()) < 1e-9, worst
     assert worst["positions"] < 1e-12, worst
     # the points really differ by more than rounding
