@@ -492,11 +492,11 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
     # In memory, xarray must not take a Dask-distributed lock named after a BytesIO (inside a
     # sweep's worker it would): the synchronous scheduler gives it a plain threading lock.
     with _local_locks():
-        if _decodes_in_memory(prepared):
-            # the dataset a reader decodes, by xarray's own coders without HDF5 (h5netcdf costs
-            # about 10 ms a variable to decode, as much again as to encode); the checksum of its
-            # values is then written with the file, which is encoded once
-            decoded = _as_read(prepared)
+        # the dataset a reader decodes, by xarray's own coders without HDF5 (h5netcdf costs
+        # about 10 ms a variable to decode, as much again as to encode); the checksum of its
+        # values is then written with the file, which is encoded once
+        decoded = _as_read(prepared) if _decodes_in_memory(prepared) else None
+        if decoded is not None:
             checksum = data_checksum(decoded)
             encoded = prepared.assign_attrs({CHECKSUM_ATTR: checksum}).to_netcdf(engine="h5netcdf")
             decoded.attrs[CHECKSUM_ATTR] = checksum
@@ -564,7 +564,7 @@ def _as_stored_attr(value: Any) -> Any:
     return value
 
 
-def _as_read(prepared: xr.Dataset) -> xr.Dataset:
+def _as_read(prepared: xr.Dataset) -> xr.Dataset | None:
     """The dataset xarray's h5netcdf reader loads from the file of ``prepared``, made in memory.
 
     The steps of the write (``to_netcdf``: coordinates, CF encoding, the
@@ -572,11 +572,15 @@ def _as_read(prepared: xr.Dataset) -> xr.Dataset:
     and of the read (CF decoding, data variables then coordinates in file
     order) by xarray's own functions; HDF5 stores numbers bit for bit, so
     only its cost is left out. For the datasets of :func:`_decodes_in_memory`;
-    ``tests/test_io_plot.py`` checks it against reading the file.
+    ``tests/test_io_plot.py`` checks it against reading the file. None when
+    this xarray lacks the (internal) functions: the file is decoded instead.
     """
-    from xarray import conventions
-    from xarray.backends.common import ensure_dtype_not_object
-    from xarray.backends.netCDF4_ import _encode_nc4_variable
+    try:
+        from xarray import conventions
+        from xarray.backends.common import ensure_dtype_not_object
+        from xarray.backends.netCDF4_ import _encode_nc4_variable
+    except ImportError:  # pragma: no cover - another xarray than constraints.txt pins
+        return None
 
     variables, attrs = conventions.encode_dataset_coordinates(prepared)
     variables, attrs = conventions.cf_encoder(variables, attrs)
