@@ -10,6 +10,7 @@ import json
 import numpy as np
 import xarray as xr
 
+from octoarm.sweeps.combine import combine, write_combined
 from octoarm.sweeps.engine import OUTCOME_FILE, batch_key, batches, point_folder, run_sweep
 from octoarm.sweeps.spec import parse_sweep
 
@@ -55,7 +56,9 @@ def test_batched_sweep_equals_the_per_point_sweep_and_resumes(tmp_path):
     for name in STIFFNESS:
         ref = a[name].values
         worst[name] = float(np.max(np.abs(b[name].values - ref)) / np.max(np.abs(ref)))
-    # positions to ~1e-15 m on a 0.04 m arm; K through dx ~1e-7 m, so ~1e-12 relative
+    # positions to ~1e-15 m on a 0.04 m arm; K through dx ~1e-7 m, so ~1e-12 relative. These
+    # 0.05 s reaches do not amplify rounding; a longer reach that does carries its amplification
+    # into both runs alike (docs/sweeps.md, "Batched points": 1.3e-8 in the benchmark's sweep)
     assert max(worst.values()) < 1e-9, worst
     assert worst["positions"] < 1e-12, worst
     # the points really differ by more than rounding
@@ -63,6 +66,9 @@ def test_batched_sweep_equals_the_per_point_sweep_and_resumes(tmp_path):
     assert np.max(np.abs(tan[0] - tan[1])) > 1e-3 * np.max(np.abs(tan))
     np.testing.assert_array_equal(a["config_toml"].values, b["config_toml"].values)
     assert not b["failed"].values.any()
+    # combined from what the batch returned, it is the dataset combined from the points' files
+    reread = write_combined(combine(sweep, tmp_path / "batched"), tmp_path / "reread")
+    xr.testing.assert_identical(xr.open_dataset(reread, engine="h5netcdf").load(), b)
 
     # each point has its own result and outcome: a lost outcome is taken from its result
     # (reused), a lost result is recomputed (alone), a rerun computes nothing
