@@ -241,6 +241,17 @@ def test_bad_ensemble_options_are_one_line_before_anything_runs(tmp_path, capsys
     assert not out.exists()
 
 
+@pytest.mark.parametrize("option, value", [("--perturbation", "1e-9"),
+                                           ("--perturb-parameters", "1e-6")])
+def test_a_perturbation_without_an_ensemble_is_one_line_before_anything_runs(
+        tmp_path, capsys, option, value):
+    out = tmp_path / "x"
+    assert main(["reaching", "-o", str(out), option, value, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and option in err[0] and "--ensemble N" in err[0]
+    assert not out.exists()
+
+
 def test_an_ensemble_refuses_a_shared_reach(tmp_path):
     with pytest.raises(ValueError, match="each member reads its own reach"):
         run_ensemble(get_study("theory"), tmp_path, 2, config=CONFIG,

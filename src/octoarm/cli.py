@@ -328,6 +328,10 @@ def _ensemble_of(args: argparse.Namespace) -> dict[str, object]:
     """The ensemble keywords of :func:`~octoarm.experiments.ensemble.run_ensemble` from ``args``."""
     from octoarm.experiments.ensemble import DEFAULT_RELATIVE
 
+    if args.ensemble == 1 and (args.perturbation is not None or args.perturb_parameters):
+        raise ValueError("--perturbation and --perturb-parameters perturb the members of an "
+                         "ensemble: add --ensemble N with N >= 2 (one member is the "
+                         "unperturbed run)")
     level = DEFAULT_RELATIVE if args.perturbation is None else args.perturbation
     keys: dict[str, object] = {"members": args.ensemble, "relative": level,
                                "seed": args.ensemble_seed}
