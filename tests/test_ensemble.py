@@ -36,6 +36,7 @@ from octoarm.io.config import (
     parse_config,
     perturbed_parameters,
 )
+from octoarm.io.netcdf import config_to_toml
 
 from tiny import TINY_SWEEP as TINY
 from tiny import TINY_SWEEP_REACH as REACH
@@ -258,31 +259,10 @@ def test_an_ensemble_refuses_a_shared_reach(tmp_path):
                      reaching_dataset=tmp_path / "reaching.nc")
 
 
-REACH_TOML = """
-[arm]
-n_segments = 3
-length_m = 0.036
-width_base_m = 0.012
-width_tip_m = 0.008
-[initial]
-posture = "bent"
-straight_length_m = 0.010
-bend_angle_deg = 90.0
-radius_m = 0.02
-[simulation]
-duration_s = 0.05
-output_dt_s = 0.01
-rtol = 1e-4
-[study.reaching]
-probe_dt_s = 0.025
-figure1_time_s = 0.025
-"""
-
-
 def test_reproduce_runs_a_study_per_member_on_its_own_reach(ensemble, tmp_path):
     # the theory study reads each member's own reach: its members differ as the reaches do
     cfg = tmp_path / "tiny.toml"
-    cfg.write_text(REACH_TOML)
+    cfg.write_text(config_to_toml(CONFIG))  # the tiny reach as a file
     out = tmp_path / "run"
     assert main(["reproduce", "--studies", "theory", "--workers", "1", "--config",
                  str(cfg), "-o", str(out), "--ensemble", "3", "--perturbation", str(LEVEL),
