@@ -89,9 +89,7 @@ def _point_dataset(sweep: Sweep, point: Point, out: Path,
     if missing:
         raise ValueError(f"summary.quantities names {missing}, which the {sweep.run} result "
                          f"lacks; its variables: {sorted(str(v) for v in ds.data_vars)}")
-    kept = ds[names]
-    kept.attrs = {"config_toml": ds.attrs.get("config_toml", "")}
-    return kept, ""
+    return point_data(ds, names), ""
 
 
 def combine(sweep: Sweep, out: str | os.PathLike[str],
