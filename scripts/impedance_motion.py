@@ -238,10 +238,17 @@ def figure(recs, path):
 
 
 def main(argv):
-    slow = "--slow" in argv
-    args = [a for a in argv if a != "--slow"]
-    fig_path = Path(args[0] if args else "docs/images/impedance_motion.png")
-    json_path = Path(args[1] if len(args) > 1 else "docs/data/impedance_motion.json")
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("figure", nargs="?", type=Path,
+                        default=Path("docs/images/impedance_motion.png"), help="the PNG to write")
+    parser.add_argument("numbers", nargs="?", type=Path,
+                        default=Path("docs/data/impedance_motion.json"), help="the JSON to write")
+    parser.add_argument("--slow", action="store_true",
+                        help="also run the reach at half the speed")
+    args = parser.parse_args(argv)
+    slow, fig_path, json_path = args.slow, args.figure, args.numbers
     load = os.getloadavg()
     clock = time.perf_counter()
     params = tapered_arm(N, length_m=0.048, width_base_m=0.012, width_tip_m=0.006, gravity=9.81)
