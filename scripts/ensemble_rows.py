@@ -52,7 +52,11 @@ def main() -> None:
     parser.add_argument("ensemble", type=Path)
     parser.add_argument("--json", type=Path, default=None, metavar="FILE")
     args = parser.parse_args()
-    table = rows(args.single, args.ensemble)
+    try:
+        table = rows(args.single, args.ensemble)
+    except (OSError, ValueError, KeyError) as err:  # not a reproduce folder: one line, exit 2
+        parser.error(f"{err}: SINGLE_DIR and ENSEMBLE_DIR must each hold the "
+                     "reproduce_summary.json of an 'octoarm reproduce' run")
     for r in table:
         flag = "CHANGED " if r["changed"] else ""
         print(f"{flag}{r['study']} | {r['figure']} | {r['quantity']} | single {r['single']} "
