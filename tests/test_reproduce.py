@@ -138,3 +138,50 @@ def test_study_in_second_process_equals_in_process(quick_run, tmp_path):
         for var in a.data_vars:
             np.testing.assert_array_equal(a[var].values, b[var].values, err_msg=var)
     assert [c.to_dict() for c in local.comparisons] == [c.to_dict() for c in remote.comparisons]
+
+
+def test_identify_at_the_spec_default_is_the_quick_run_row_for_row(quick_run, tmp_path):
+    """The identification study's point at the spec default is the quick run itself: with the
+    run's four files in the point's folder, ``octoarm identify`` reuses them (rewrites none) and
+    its 19 rows are the report's verdict rows, value for value; every verdict row of the report
+    but the alternative-definition one is among them. The report then has the study's section."""
+    from octoarm.experiments.identify import POINTS_FOLDER, ROWS, identify_sweep
+    from octoarm.report.html import write_report
+    from octoarm.sweeps.spec import point_folder
+
+    grid = tmp_path / "grid.toml"
+    grid.write_text('[base]\nrun = "verdicts"\nprofile = "quick"\n[[points]]\n')
+    out = tmp_path / "identify"
+    folder = point_folder(out / POINTS_FOLDER, identify_sweep(path=grid).points[0])
+    folder.mkdir(parents=True)
+    for name in QUICK_STUDIES:
+        shutil.copy(quick_run / f"{name}.nc", folder)
+    written = {p.name: p.stat().st_mtime_ns for p in folder.glob("*.nc")}
+    assert main(["identify", "--sweep", str(grid), "-o", str(out), "--serial",
+                 "--no-progress"]) == 0
+    assert {n: (folder / n).stat().st_mtime_ns for n in written} == written  # all reused
+
+    summary = json.loads((quick_run / "reproduce_summary.json").read_text())
+    verdicts = [(s, c) for s, st in summary["studies"].items() for c in st["comparisons"]
+                if c["agrees"] is not None]
+    with xr.open_dataset(out / "identify.nc", engine="h5netcdf") as ds:
+        for spec in ROWS:
+            (c,) = [c for s, c in verdicts if s == spec.study and c["figure"] == spec.figure
+                    and c["quantity"].startswith(spec.quantity)]
+            row = ds.sel(row=spec.id).isel(point=0)
+            assert float(row["row_agrees"]) == float(c["agrees"]), spec.id
+            if c["value"] is None:
+                assert np.isnan(float(row["row_value"])), spec.id
+            else:
+                assert float(row["row_value"]) == c["value"], spec.id
+    unmatched = [c["figure"] for s, c in verdicts
+                 if not any(s == r.study and c["figure"] == r.figure
+                            and c["quantity"].startswith(r.quantity) for r in ROWS)]
+    assert unmatched == ["Fig. 2 (alt.)"]
+
+    ident = json.loads((out / "identify_summary.json").read_text())
+    assert ident["consistency"]["selected"] == "spec default"  # the only point
+    page = write_report(tmp_path / "report.html", {}, identify=ident,
+                        identify_figure=out / "fig_identify.png").read_text()
+    assert "id='identify'" in page and page.count("class='identify-row'") == len(ROWS)
+    assert "<figure id='identify-figure'><img" in page

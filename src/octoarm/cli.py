@@ -409,6 +409,9 @@ def _add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
                         help="2 (default): bending, theory and probe-interval run in a second "
                              "process beside the other studies; 1: every study here, one after "
                              "the other")
+    parser.add_argument("--identify", action="store_true",
+                        help="then also the identification study (octoarm identify; with --quick "
+                             "its small grid) on --workers processes, with its report section")
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
@@ -417,7 +420,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
     reproduce(args.output, quick=args.quick, recompute=args.recompute,
               progress=not args.no_progress, studies=args.studies, workers=args.workers,
-              config=args.config, ensemble=_ensemble_of(args))
+              config=args.config, ensemble=_ensemble_of(args), identify=args.identify)
     return EXIT_OK
 
 
@@ -450,20 +453,13 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
                              "most N points, one task each (docs/sweeps.md)")
 
 
-def run_sweep_command(args: argparse.Namespace) -> int:
-    """``octoarm sweep``: every point of a sweep file on Dask (or serially), then DIR/sweep.nc."""
+def _sweep_executor(args: argparse.Namespace, clients: list):
+    """A callable making the executor of ``--serial`` / ``--scheduler`` / a local cluster (the
+    client it starts is appended to ``clients``, for the caller to close)."""
     from octoarm.runtime import default_compile_cache
-    from octoarm.sweeps.engine import run_sweep
-    from octoarm.sweeps.spec import load_sweep
 
-    sweep = load_sweep(args.sweep)  # every point validated before anything starts
-    if args.batch is not None and args.batch < 1:
-        from octoarm.io.config import ConfigError
-
-        raise ConfigError(f"--batch {args.batch}: give the most points per batch, >= 1")
     cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
     cache = None if str(cache).lower() == "none" else str(cache)
-    clients = []
 
     def executor():
         if args.serial:
@@ -473,10 +469,77 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         client = (connect(args.scheduler, compile_cache=cache) if args.scheduler else
                   local_client(args.workers, compile_cache=cache))
         clients.append(client)
-        log.info(f"sweep: {len(client.scheduler_info(n_workers=-1)['workers'])} Dask workers "
-                 f"at {client.scheduler.address}")
+        log.info(f"{args.command_name}: {len(client.scheduler_info(n_workers=-1)['workers'])} "
+                 f"Dask workers at {client.scheduler.address}")
         return client.get_executor()
 
+    return executor
+
+
+def _add_identify_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder: identify.nc, identify_summary.json, "
+                             "fig_identify.png, identify_points/ (the sweep)")
+    parser.add_argument("--quick", action="store_true",
+                        help="the small grid on the studies' quick runs (configs/identify-quick.toml)")
+    parser.add_argument("--sweep", type=Path, default=None, metavar="FILE",
+                        help="the grid as a sweep file of [[points]] running 'verdicts' "
+                             "(default: configs/identify.toml, or identify-quick.toml)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler; DIR must be on a file "
+                            "system its workers share")
+    where.add_argument("--serial", action="store_true",
+                       help="run the points one after the other in this process")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="worker processes of the local cluster (default: one per core)")
+    parser.add_argument("--recompute", action="store_true", help="recompute every point")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="rerun the points recorded as failed")
+    parser.add_argument("--no-figures", action="store_true", help="write no figure")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run_identify_command(args: argparse.Namespace) -> int:
+    """``octoarm identify``: the paper's verdict rows over the unstated choices (docs/identify.md)."""
+    from octoarm.experiments.identify import identify_sweep, run_identify
+
+    identify_sweep(quick=args.quick, path=args.sweep)  # every point validated before anything
+    clients: list = []
+    try:
+        result = run_identify(args.output, quick=args.quick, sweep_file=args.sweep,
+                              executor=_sweep_executor(args, clients), recompute=args.recompute,
+                              retry_failed=args.retry_failed, progress=not args.no_progress,
+                              figures=not args.no_figures)
+    finally:
+        if clients:
+            from octoarm.sweeps.cluster import close
+
+            close(clients[0])
+    s, c = result.sweep, result.summary["consistency"]
+    log.info(f"identify: {s['points']} points: {s['computed']} computed, {s['reused']} reused, "
+             f"{s['failed']} failed; wrote {result.dataset_path}")
+    for message, indices in s["failures"].items():
+        log.warning(f"  {len(indices)} failed (points {', '.join(map(str, indices))}): {message}")
+    log.info(f"identify: chosen on {c['selection_total']} rows: {c['selected']} "
+             f"({c['selection_agree']} agree); held-out rows agreeing there: "
+             f"{c['held_out_agree']} of {c['held_out_total']} (spec default "
+             f"{c['default_held_out_agree']})")
+    return EXIT_POINTS_FAILED if s["failed"] else EXIT_OK
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """``octoarm sweep``: every point of a sweep file on Dask (or serially), then DIR/sweep.nc."""
+    from octoarm.sweeps.engine import run_sweep
+    from octoarm.sweeps.spec import load_sweep
+
+    sweep = load_sweep(args.sweep)  # every point validated before anything starts
+    if args.batch is not None and args.batch < 1:
+        from octoarm.io.config import ConfigError
+
+        raise ConfigError(f"--batch {args.batch}: give the most points per batch, >= 1")
+    clients: list = []
+    executor = _sweep_executor(args, clients)
     try:
         result = run_sweep(sweep, args.output, executor, recompute=args.recompute,
                            retry_failed=args.retry_failed, progress=not args.no_progress,
@@ -586,6 +649,9 @@ COMMANDS: tuple[Command, ...] = (
             "one dataset", _add_sweep_arguments, run_sweep_command),
     Command("design", "activations for a target stiffness at chosen sites of a held arm",
             _add_design_arguments, run_design_command),
+    Command("identify", "which unstated model choices reproduce the paper's verdicts: every "
+            "verdict row over a grid of settings (Dask)", _add_identify_arguments,
+            run_identify_command),
     *(Command(e.name.replace("_", "-"), e.title, _study_arguments(e), _study_runner(e))
       for e in ENTRIES),
 )

@@ -145,10 +145,37 @@ def _warm_up(config, quick: bool) -> None:
     compile_reaching_probe(study_config(get_study("reaching"), config, quick=quick))
 
 
+def _identify(out: Path, *, quick: bool, recompute: bool, progress: bool, workers: int):
+    """The identification study into ``out`` (its packaged grid) on a local Dask cluster of
+    ``workers`` processes (1: in this process); its :class:`~octoarm.experiments.identify.IdentifyResult`."""
+    import jax
+
+    from octoarm.experiments.identify import run_identify
+
+    clients: list = []
+
+    def executor():
+        if workers == 1:
+            return None
+        from octoarm.sweeps.cluster import local_client
+
+        clients.append(local_client(workers, compile_cache=jax.config.jax_compilation_cache_dir))
+        return clients[0].get_executor()
+
+    try:
+        return run_identify(out, quick=quick, executor=executor, recompute=recompute,
+                            progress=progress)
+    finally:
+        if clients:
+            from octoarm.sweeps.cluster import close
+
+            close(clients[0])
+
+
 def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress: bool = True,
               studies: tuple[str, ...] | None = None, workers: int = 2,
               config: ConfigLike = None,
-              ensemble: dict | None = None) -> dict[str, StudyOutput]:
+              ensemble: dict | None = None, identify: bool = False) -> dict[str, StudyOutput]:
     """Run (or reuse) every study into ``out_dir`` and write ``report.html``; return the outputs.
 
     ``studies``: names among the registry's (the report covers those run);
@@ -159,7 +186,10 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
     (e.g. an arm of fewer segments). ``ensemble``: ``{"members": N, "relative":
     level, "seed": S, "parameters": level}`` (``parameters`` optional) runs every study as an ensemble
     (:func:`~octoarm.experiments.ensemble.run_ensemble`; default one
-    unperturbed run). Wall times (s) per study are in ``reproduce_summary.json``.
+    unperturbed run). ``identify``: then also the identification study
+    (:mod:`octoarm.experiments.identify`; its packaged grid, with ``quick`` the small one;
+    ``config`` and ``ensemble`` do not apply to it) on ``workers`` processes, with its section
+    in the report. Wall times (s) per study are in ``reproduce_summary.json``.
     """
     from octoarm.experiments.ensemble import check_ensemble
     from octoarm.report.html import write_report
@@ -252,7 +282,19 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                 if pool is not None:
                     pool.shutdown(wait=True, cancel_futures=True)
     outputs = {name: outputs[name] for name in studies}
-    report = write_report(out / "report.html", outputs, quick=quick, wall_s=wall)
+    ident = None
+    if identify:
+        log.info("identify ...")
+        start = time.perf_counter()
+        ident = _identify(out, quick=quick, recompute=recompute, progress=progress,
+                          workers=workers)
+        wall["identify"] = time.perf_counter() - start
+        log.info("identify: %d points in %.1f s -> %s", ident.sweep["points"], wall["identify"],
+                 ident.dataset_path.name)
+    report = write_report(out / "report.html", outputs, quick=quick, wall_s=wall,
+                          identify=None if ident is None else ident.summary,
+                          identify_figure=None if ident is None else
+                          ident.figures.get("identify"))
     payload = {
         "quick": bool(quick),
         **({"ensemble": ensemble} if members > 1 else {}),
@@ -262,6 +304,9 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                         "comparisons": [c.to_dict() for c in o.comparisons]}
                     for n, o in outputs.items()},
         "report": report.name,
+        **({"identify": {"dataset": ident.dataset_path.name,
+                         "comparisons": [c.to_dict() for c in ident.comparisons]}}
+           if ident is not None else {}),
     }
     write_text_atomic(out / "reproduce_summary.json", json.dumps(finite_json(payload), indent=2))
     log.info("wrote %s", report)

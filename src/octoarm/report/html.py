@@ -228,9 +228,83 @@ def _impedance_section(outputs: Mapping[str, StudyOutput]) -> list[str]:
     return parts
 
 
+def _identify_cell(study: str, row, identify: Mapping | None) -> str:
+    """The comparisons table's cell at the identification study's chosen setting ("" without
+    the study's column; "-" for a row the study does not evaluate)."""
+    if identify is None:
+        return ""
+    from octoarm.experiments.identify import ROWS
+
+    spec = next((r for r in ROWS if r.study == study and r.figure == row.figure
+                 and row.quantity.startswith(r.quantity)), None)
+    got = identify["consistency"]["at_selected"].get(spec.id) if spec is not None else None
+    if got is None:
+        return "<td>-</td>"
+    mark = {True: "yes", False: "no"}.get(got["agrees"], "-")
+    cls = {True: " class='yes'", False: " class='no'"}.get(got["agrees"], "")
+    return f"<td{cls}>{html.escape(got.get('text', ''))} ({mark})</td>"
+
+
+def _identify_section(identify: Mapping | None, figure: Path | None) -> list[str]:
+    """The identification study's own section (issue 16): the setting chosen on the declared
+    rows, the held-out rows there, and whether one setting makes every row agree."""
+    if identify is None:
+        return []
+    from octoarm.experiments.identify import ROWS
+
+    c = identify["consistency"]
+    pairs = c["contradicting_pairs"]
+    parts = [
+        "<h2 id='identify'>Which unstated choices reproduce the paper (identification study)</h2>",
+        f"<p>The paper's {len(identify['rows'])} verdict rows at {len(identify['points'])} "
+        "settings of the choices it leaves open (the probe interval, the static-force definition, "
+        "the force split, the force-length curve, the tip width, ...; each setting on runs of its "
+        "own, <code>octoarm identify</code>, docs/identify.md). The setting was chosen on the rows "
+        f"{html.escape(', '.join(identify['selection_rows']))} only (declared before any ran; the "
+        "most agreeing, ties to the first listed): <b>"
+        f"{html.escape(c['selected'])}</b>, where {c['selection_agree']} of "
+        f"{c['selection_total']} of them agree (spec default {c['default_selection_agree']}). "
+        f"Of the other rows, not looked at in choosing, {c['held_out_agree']} of "
+        f"{c['held_out_total']} agree there (spec default {c['default_held_out_agree']}).</p>",
+        "<p>" + (f"Every row agrees at: {html.escape(', '.join(c['every_row_holds_at']))}."
+                 if c["every_row_holds_at"] else
+                 f"No setting of the grid makes every row agree; at most {c['most_rows_agree']} "
+                 f"do ({html.escape(c['most_rows_at'])}). Rows that agree at no setting: "
+                 f"{html.escape(', '.join(c['never_agree']) or 'none')}. Pairs of rows that each "
+                 f"agree somewhere but never together: {len(pairs)}"
+                 + (": " + html.escape("; ".join(" / ".join(p["rows"]) for p in pairs[:12]))
+                    if pairs else "") + ".")
+        + (f" Failed settings: {html.escape(', '.join(identify['failed_points']))}."
+           if identify.get("failed_points") else "") + "</p>",
+    ]
+    if figure is not None and Path(figure).is_file():
+        parts.append(f"<figure id='identify-figure'>{_img(Path(figure))}<figcaption><b>The verdict "
+                     "rows at every setting</b> (identification study).</figcaption></figure>")
+    parts.append("<table id='identify-table'><tr><th>row</th><th>figure</th><th>spec default</th>"
+                 f"<th>chosen: {html.escape(c['selected'])}</th></tr>")
+    for r in ROWS:
+        cells = []
+        for key in ("at_default", "at_selected"):
+            got = c[key].get(r.id, {})
+            mark = {True: "yes", False: "no"}.get(got.get("agrees"), "-")
+            cls = {True: " class='yes'", False: " class='no'"}.get(got.get("agrees"), "")
+            cells.append(f"<td{cls}>{html.escape(str(got.get('text', '-')))} ({mark})</td>")
+        star = " *" if r.id in identify["selection_rows"] else ""
+        parts.append(f"<tr class='identify-row'><td>{html.escape(r.id)}{star}</td>"
+                     f"<td>{html.escape(r.figure)}</td>{''.join(cells)}</tr>")
+    parts.append("</table><p>*: a row the setting was chosen on.</p>")
+    return parts
+
+
 def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = False,
-                 wall_s: Mapping[str, float] | None = None) -> Path:
-    """Write the self-contained report page to ``path`` (atomically) and return the path."""
+                 wall_s: Mapping[str, float] | None = None, identify: Mapping | None = None,
+                 identify_figure: Path | None = None) -> Path:
+    """Write the self-contained report page to ``path`` (atomically) and return the path.
+
+    ``identify``: the identification study's summary (``identify_summary.json``), which adds
+    its section and a column of the comparisons table at its chosen setting;
+    ``identify_figure``: its figure.
+    """
     path = Path(path)
     wall_s = wall_s or {}
     parts = [
@@ -267,16 +341,19 @@ def write_report(path, outputs: Mapping[str, StudyOutput], *, quick: bool = Fals
                              f"<b>{html.escape(study)}: {html.escape(p.name)}</b> (beyond the paper)"
                              "</figcaption></figure>")
     parts.append("<h2>The paper's numbers against octoarm's</h2>")
+    column = ("" if identify is None else "<th>at the identification study's chosen setting "
+              f"({html.escape(identify['consistency']['selected'])})</th>")
     parts.append("<table id='comparisons'><tr><th>figure</th><th>quantity</th><th>paper</th>"
-                 "<th>octoarm</th><th>agrees</th><th>difference and explanation</th></tr>")
+                 f"<th>octoarm</th><th>agrees</th>{column}<th>difference and explanation</th></tr>")
     for study, out in outputs.items():
         for c in out.comparisons:
             parts.append(
                 f"<tr class='row'><td>{html.escape(c.figure)}</td><td>{html.escape(c.quantity)}</td>"
                 f"<td>{html.escape(c.paper)}</td><td>{html.escape(c.octoarm)}</td>{_verdict(c)}"
-                f"<td>{html.escape(c.explanation)}</td></tr>"
+                f"{_identify_cell(study, c, identify)}<td>{html.escape(c.explanation)}</td></tr>"
             )
     parts.append("</table>")
+    parts.extend(_identify_section(identify, identify_figure))
     parts.extend(_impedance_section(outputs))
     parts.append("<h2>Model choices that fill gaps in the papers</h2>")
     parts.append("<table id='choices'><tr><th>item (MODEL.md 12)</th><th>what the papers leave open</th>"

@@ -35,6 +35,7 @@ from octoarm.sweeps.spec import (
     OUTCOME_FILE,
     REUSED,
     SIMULATE,
+    VERDICTS,
     Point,
     Sweep,
     point_folder,
@@ -150,6 +151,10 @@ def run_point(task: PointTask) -> PointOutcome:
         cfg = parse_config(task.config)
         if task.run == SIMULATE:
             path, reused, ds = _simulate_point(cfg, folder, task.recompute)
+        elif task.run == VERDICTS:
+            from octoarm.experiments.identify import run_verdicts
+
+            path, reused, ds = run_verdicts(cfg, folder, recompute=task.recompute)
         else:
             from octoarm.experiments.common import run_study
             from octoarm.experiments.registry import get_study

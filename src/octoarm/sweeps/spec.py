@@ -4,7 +4,8 @@ A sweep file (TOML) reads::
 
     [base]
     config = "reaching"        # a packaged configuration or a TOML path (relative to this file)
-    run = "reaching"           # "simulate" or a study's name (octoarm.experiments.registry)
+    run = "reaching"           # "simulate", a study's name (octoarm.experiments.registry) or
+                               # "verdicts" (every verdict row: octoarm.experiments.identify)
     profile = "quick"          # optional: the configuration's [profile.NAME]
     [base.set]                 # optional: dotted overrides applied to every point
     "arm.n_segments" = 5
@@ -55,6 +56,10 @@ from octoarm.io.config import (
 
 #: What a point may run besides a study: one simulation (``octoarm simulate``).
 SIMULATE = "simulate"
+#: ... or every verdict row of the paper on one configuration (the identification study's point,
+#: :func:`octoarm.experiments.identify.run_verdicts`): the reaching configuration, with the
+#: bending study's settings as its ``[study.bending]`` table.
+VERDICTS = "verdicts"
 
 #: Reductions the summary figures may take over a quantity's own dimensions.
 REDUCTIONS = ("mean", "max", "min", "median")
@@ -208,11 +213,17 @@ def _base_data(base: Mapping[str, Any], run: str, folder: Path | None, where: st
     from octoarm.experiments.registry import entry
 
     data: dict[str, Any] = {}
-    if run != SIMULATE:
+    if run == VERDICTS:  # the reaching configuration, with the bending study's own settings
+        data = packaged_config("reaching")
+        bending = apply_profile(packaged_config("bending"), base.get("profile")
+                                if isinstance(base.get("profile"), str) else None)
+        data = merge(data, {"study": {"bending": bending["study"]["bending"]}})
+    elif run != SIMULATE:
         try:
             data = packaged_config(entry(run).config_name)
         except ValueError as err:
-            raise ConfigError(f"{where}base.run = {run!r}: {err} or {SIMULATE!r}") from None
+            raise ConfigError(f"{where}base.run = {run!r}: {err}, {SIMULATE!r} or "
+                              f"{VERDICTS!r}") from None
     ref = base.get("config")
     if ref is not None:
         if not isinstance(ref, str):
@@ -309,5 +320,5 @@ def load_sweep(path: str | os.PathLike[str]) -> Sweep:
 
 
 __all__ = ["COMPUTED", "Dimension", "FAILED", "OUTCOME_FILE", "Point", "REDUCTIONS", "REUSED",
-           "SIMULATE", "Sweep", "load_sweep", "parse_sweep", "point_folder", "point_key"]
+           "SIMULATE", "VERDICTS", "Sweep", "load_sweep", "parse_sweep", "point_folder", "point_key"]
 

@@ -1,0 +1,449 @@
+"""The identification study: which unstated choices reproduce the paper's verdicts (issue 16).
+
+The paper leaves choices unstated that octoarm must make (MODEL.md 12): the
+probe interval, the static-force definition (MODEL.md 5.4), the split of the
+probe force, the active force-length curve (MODEL.md 4.5), the bending
+study's activation level, the tip width. This study varies them and records
+every verdict row of the paper's comparison (the report's table: 19 rows, a
+claim of the paper each, with octoarm's value and whether it agrees) at each
+setting, all rows of one setting evaluated on the same runs.
+
+**A point** (``run = "verdicts"`` in a sweep file, :func:`run_verdicts`) runs
+the reaching, theory and robustness studies on one reaching configuration
+and the bending study on the bending configuration with the same probe,
+muscle and ``[study.bending]`` settings (the bending arm is square, so the
+reaching arm's taper and tip width do not apply to it), into the point's
+folder, and keeps each row's value and verdict (:data:`ROWS`). The grid is a
+sweep file (:mod:`octoarm.sweeps.spec`), run by the sweep engine: serially,
+on a local Dask cluster or on a given scheduler; an interrupted study resumes
+with the points (and, inside a point, the studies) it lacks.
+
+**Two results** (:func:`analyse`):
+
+* *sensitivity*: each row's value and verdict at every point against the
+  spec default (the point with no swept values), the figure a rows x points
+  map;
+* *consistency*: the setting chosen on a declared subset of the rows
+  (:data:`SELECTION`: the Section IV-A alignment of the reaching ellipses and
+  the Section VI robustness of Fig. 13), most of them agreeing, ties to the
+  point listed first; the other rows are then reported at that setting as
+  they come out, a test and not a fit. Whether one point of the grid makes
+  every row agree at once, and if not, which rows never agree together
+  while each agrees somewhere, with the points as evidence.
+
+``identify.nc`` holds ``row_value`` and ``row_agrees`` (1 agrees, 0 not, NaN
+no value) over ``point`` x ``row``, each point's swept values as coordinates
+and its change from the default as ``change``; ``identify_summary.json`` the
+two results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from octoarm.io.config import Config, merge, packaged_config, parse_config
+
+#: The combined sweep of the points, inside the study's folder.
+POINTS_FOLDER = "identify_points"
+#: A point's own result file (beside its four studies' files).
+VERDICTS_FILE = "verdicts.nc"
+#: The packaged sweep files of the study (full, ``--quick``).
+SWEEP_FILES = {False: "identify.toml", True: "identify-quick.toml"}
+
+
+@dataclasses.dataclass(frozen=True)
+class RowSpec:
+    """One verdict row of the paper: ``id``; the ``study`` and ``figure`` that report it; the
+    start of its ``quantity`` text in that study's comparisons (the rest may hold numbers)."""
+
+    id: str
+    study: str
+    figure: str
+    quantity: str
+
+
+#: Every row of the paper's comparison with a verdict, as the studies word them. The
+#: reaching study's alternative-definition row ("Fig. 2 (alt.)") is left out: the static-force
+#: definition is an axis of this study.
+ROWS: tuple[RowSpec, ...] = (
+    RowSpec("reach_alignment", "reaching", "Fig. 2", "ellipse major axis against the arm tangent"),
+    RowSpec("reach_bend_orientation", "reaching", "Fig. 2", "orientation of the ellipse at the bend"),
+    RowSpec("reach_proximal_first", "reaching", "Fig. 3", "fraction of neighbouring site pairs"),
+    RowSpec("reach_after_bend", "reaching", "Fig. 3", "median share of a site's stiffening"),
+    RowSpec("fit_major_away", "reaching", "Sec. IV-A", "major eigenvalue error away from the bend"),
+    RowSpec("fit_minor_away", "reaching", "Sec. IV-A", "minor eigenvalue error away from the bend"),
+    RowSpec("fit_major_bend", "reaching", "Sec. IV-A", "major eigenvalue error at the bend"),
+    RowSpec("fit_minor_bend", "reaching", "Sec. IV-A", "minor eigenvalue error at the bend"),
+    RowSpec("bend_variation", "bending", "Fig. 5", "variation of the eigenvalues along the arm"),
+    RowSpec("bend_area", "bending", "Fig. 6", "ellipse area change from"),
+    RowSpec("bend_shape", "bending", "Fig. 6", "ellipse shape (major/minor) change"),
+    RowSpec("bend_trend", "bending", "Fig. 5", "tangential / perpendicular stiffness change"),
+    RowSpec("bend_orientation", "bending", "Fig. 6", "largest |major axis - tangent|"),
+    RowSpec("bend_range", "bending", "Sec. IV-B", "range of steady bend angles"),
+    RowSpec("theory_best", "theory", "Fig. 11", "tangential stiffness along the arm at the end"),
+    RowSpec("theory_rest_length", "theory", "Fig. 12", "best MAPE with zero rest length"),
+    RowSpec("theory_equilibrium", "theory", "Fig. 12", "MAPE of the non-zero-rest-length model"),
+    RowSpec("robust_proximal", "robustness", "Fig. 13",
+            "largest |change| of tangential stiffness, 0.1 N vs 0.01 N, segments 1-15"),
+    RowSpec("robust_tip", "robustness", "Fig. 13",
+            "largest |change| of tangential stiffness, 0.1 N vs 0.01 N, segments 16-20"),
+)
+ROW_IDS: tuple[str, ...] = tuple(r.id for r in ROWS)
+
+#: The rows the consistent setting is chosen on, declared before any point ran: the Section
+#: IV-A alignment of the reaching ellipses (Fig. 2) and the Section VI robustness (Fig. 13).
+SELECTION: tuple[str, ...] = ("reach_alignment", "reach_bend_orientation", "robust_proximal",
+                              "robust_tip")
+
+#: The studies a point runs; the bending study on its own configuration.
+STUDIES = ("reaching", "theory", "robustness", "bending")
+
+
+def _match(spec: RowSpec, comparisons) -> Any | None:
+    for c in comparisons:
+        if c.figure == spec.figure and c.quantity.startswith(spec.quantity):
+            return c
+    return None
+
+
+def verdict_rows(comparisons: Mapping[str, Sequence[Any]]) -> dict[str, dict[str, Any]]:
+    """Each row of :data:`ROWS` found in ``comparisons`` (study name -> its ``Comparison`` rows):
+    id -> ``{"value", "agrees", "octoarm", "paper", "quantity"}`` (value/agrees None if absent)."""
+    out = {}
+    for spec in ROWS:
+        c = _match(spec, comparisons.get(spec.study, ()))
+        out[spec.id] = ({"value": c.value, "agrees": c.agrees, "octoarm": c.octoarm,
+                         "paper": c.paper, "quantity": c.quantity} if c is not None else
+                        {"value": None, "agrees": None, "octoarm": "not reported", "paper": "",
+                         "quantity": spec.quantity})
+    return out
+
+
+def bending_config(cfg: Config) -> Config:
+    """The bending study's configuration of a point: its packaged file, with the point's
+    ``[probe]``, ``[muscle]`` and ``[study.bending]`` tables (the arm, the activations and the
+    simulation are the bending study's own)."""
+    data = cfg.to_dict()
+    over: dict[str, Any] = {"probe": data["probe"], "muscle": data["muscle"]}
+    if "bending" in data.get("study", {}):
+        over["study"] = {"bending": data["study"]["bending"]}
+    base = packaged_config("bending")
+    base.pop("profile", None)
+    base.pop("muscle", None)  # the point's muscle table whole (a linear law has other keys)
+    return parse_config(merge(base, over))
+
+
+def robustness_at_probe_interval(cfg: Config) -> Config:
+    """``cfg`` with the robustness study's baseline interval at the point's ``[probe]`` interval.
+
+    The Fig. 13 rows compare 0.1 N with 0.01 N at the robustness study's
+    ``baseline_interval_s`` (2 ms in the packaged file); a point that changes
+    the probe interval must change it there too for those rows to follow.
+    A baseline already equal to the probe interval is kept as it is; else the
+    study probes that one interval.
+    """
+    rob = cfg.study.robustness
+    dt = cfg.probe.interval_s
+    if rob is None or rob.baseline_interval_s == dt:
+        return cfg
+    return cfg.replace({"study.robustness.intervals_s": [dt],
+                        "study.robustness.baseline_interval_s": dt})
+
+
+def _rows_dataset(rows: Mapping[str, Mapping[str, Any]], config: Mapping[str, Any]) -> xr.Dataset:
+    from octoarm.io.netcdf import config_to_toml
+
+    value = np.array([np.nan if rows[i]["value"] is None else float(rows[i]["value"])
+                      for i in ROW_IDS])
+    agrees = np.array([np.nan if rows[i]["agrees"] is None else float(bool(rows[i]["agrees"]))
+                       for i in ROW_IDS])
+    ds = xr.Dataset(
+        {"row_value": ("row", value, {"long_name": "octoarm's value of the row (its unit is in "
+                                      "the row's quantity)"}),
+         "row_agrees": ("row", agrees, {"long_name": "1: agrees with the paper, 0: does not, "
+                                        "NaN: no verdict", "units": "1"}),
+         "row_text": ("row", np.array([rows[i]["octoarm"] for i in ROW_IDS], dtype=object))},
+        coords={"row": np.array(ROW_IDS, dtype=object)},
+        attrs={"config_toml": config_to_toml(config)},
+    )
+    return ds
+
+
+def run_verdicts(cfg: Config, folder: str | os.PathLike[str], *,
+                 recompute: bool = False) -> tuple[Path, bool, xr.Dataset]:
+    """One point of the study: the four studies into ``folder`` (each reused when current), then
+    ``folder/verdicts.nc`` with every row of :data:`ROWS`. Returns ``(path, reused, dataset)``.
+
+    Theory and robustness run on ``cfg`` with the robustness baseline at the probe interval
+    (:func:`robustness_at_probe_interval`), bending on :func:`bending_config`.
+    """
+    from octoarm.experiments.common import reuse_or_compute, run_study
+    from octoarm.experiments.registry import get_study
+
+    folder = Path(folder)
+    config = cfg.to_dict()
+    bend_cfg = bending_config(cfg)
+    study_cfg = robustness_at_probe_interval(cfg)
+
+    def compute():
+        reach = run_study(get_study("reaching"), folder, config=cfg, recompute=recompute,
+                          progress=False, figures=False)
+        comparisons = {"reaching": reach.comparisons}
+        for name in ("theory", "robustness"):
+            comparisons[name] = run_study(get_study(name), folder, config=study_cfg,
+                                          reaching_dataset=reach.dataset_path,
+                                          recompute=recompute, progress=False,
+                                          figures=False).comparisons
+        comparisons["bending"] = run_study(get_study("bending"), folder, config=bend_cfg,
+                                           recompute=recompute, progress=False,
+                                           figures=False).comparisons
+        return _rows_dataset(verdict_rows(comparisons), config)
+
+    path = folder / VERDICTS_FILE
+    ds, reused = reuse_or_compute(path, {"run": "verdicts", "config": config}, compute,
+                                  recompute=recompute, allow_nonfinite=lambda d: ["row_value",
+                                                                                  "row_agrees"],
+                                  title="octoarm identification study: one point's verdicts")
+    return path, reused, ds
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+def identify_sweep(*, quick: bool = False, path: str | os.PathLike[str] | None = None):
+    """The study's grid: the sweep file at ``path``, or the packaged one (``--quick``: the small
+    grid). Every point is validated; the sweep must run ``"verdicts"`` and list, as its first
+    point or anywhere, one point with no swept values (the spec default)."""
+    from importlib.resources import files
+
+    from octoarm.io.config import ConfigError
+    from octoarm.sweeps.spec import VERDICTS, load_sweep
+
+    if path is None:
+        path = files("octoarm.configs").joinpath(SWEEP_FILES[bool(quick)])
+    sweep = load_sweep(Path(str(path)))
+    if sweep.run != VERDICTS:
+        raise ConfigError(f"{path}: base.run = {sweep.run!r}: the identification study runs "
+                          f"{VERDICTS!r} points")
+    if sweep.is_product:
+        raise ConfigError(f"{path}: give the settings as [[points]] (one of them empty: the spec "
+                          "default), not as [axes]")
+    if not any(not p.values for p in sweep.points):
+        raise ConfigError(f"{path}: no point without swept values: list an empty [[points]] "
+                          "table, the spec default the others are compared with")
+    return sweep
+
+
+def _change_label(values: Mapping[str, Any], default: Mapping[str, Any]) -> str:
+    from octoarm.sweeps.combine import config_value
+
+    changed = [f"{k.split('.')[-1]}={v}" for k, v in values.items()
+               if config_value(default, k) != v]
+    return ", ".join(changed) or "spec default"
+
+
+def _agree_sets(agrees: np.ndarray) -> list[set[int]]:
+    return [set(np.flatnonzero(agrees[p] == 1.0)) for p in range(agrees.shape[0])]
+
+
+def analyse(ds: xr.Dataset) -> dict[str, Any]:
+    """Sensitivity and consistency of the rows over the points of ``ds`` (``identify.nc``)."""
+    value = ds["row_value"].values
+    agrees = ds["row_agrees"].values
+    labels = [str(c) for c in ds["change"].values]
+    failed = ds["failed"].values.astype(bool)
+    d = labels.index("spec default")
+    rows = [str(r) for r in ds["row"].values]
+    sel = [rows.index(r) for r in SELECTION]
+    held = [i for i in range(len(rows)) if i not in sel]
+
+    def count(p, idx):
+        return int(np.sum(agrees[p, idx] == 1.0))
+
+    sensitivity = {}
+    for i, r in enumerate(rows):
+        per = {}
+        for p, lab in enumerate(labels):
+            if p == d:
+                continue
+            v, v0 = value[p, i], value[d, i]
+            per[lab] = {"value": None if np.isnan(v) else float(v),
+                        "change": None if np.isnan(v) or np.isnan(v0) else float(v - v0),
+                        "agrees": None if np.isnan(agrees[p, i]) else bool(agrees[p, i]),
+                        "flips": bool(not np.isnan(agrees[p, i]) and not np.isnan(agrees[d, i])
+                                      and agrees[p, i] != agrees[d, i])}
+        moved_by = sorted(lab for lab, e in per.items() if e["flips"])
+        sensitivity[r] = {"default_value": None if np.isnan(value[d, i]) else float(value[d, i]),
+                          "default_agrees": None if np.isnan(agrees[d, i]) else bool(agrees[d, i]),
+                          "points": per, "flipped_by": moved_by}
+
+    ok = [p for p in range(len(labels)) if not failed[p]]
+    scores = [count(p, sel) for p in ok]
+    chosen = ok[int(np.argmax(scores))] if ok else d  # argmax: the first of the best
+    everywhere = [labels[p] for p in ok if count(p, list(range(len(rows)))) == len(rows)]
+    sets = _agree_sets(agrees)
+    somewhere = [i for i in range(len(rows)) if any(i in s for s in sets)]
+    never = [rows[i] for i in range(len(rows)) if i not in somewhere]
+    contradictions = []
+    for a_i, a in enumerate(somewhere):
+        for b in somewhere[a_i + 1:]:
+            if not any(a in s and b in s for s in sets):
+                contradictions.append({
+                    "rows": [rows[a], rows[b]],
+                    "agrees_first_at": [labels[p] for p in range(len(labels)) if a in sets[p]],
+                    "agrees_second_at": [labels[p] for p in range(len(labels)) if b in sets[p]]})
+    best_all = max(ok, key=lambda p: count(p, list(range(len(rows))))) if ok else d
+
+    def at(p):
+        return {rows[i]: {"value": None if np.isnan(value[p, i]) else float(value[p, i]),
+                          "agrees": None if np.isnan(agrees[p, i]) else bool(agrees[p, i])}
+                for i in range(len(rows))}
+
+    return {
+        "points": labels,
+        "failed_points": {labels[p]: str(ds["error"].values[p]) for p in range(len(labels))
+                          if failed[p]},
+        "rows": rows,
+        "selection_rows": list(SELECTION),
+        "sensitivity": sensitivity,
+        "consistency": {
+            "selected": labels[chosen], "selected_index": int(chosen), "default_index": int(d),
+            "selection_agree": count(chosen, sel), "selection_total": len(sel),
+            "held_out_agree": count(chosen, held), "held_out_total": len(held),
+            "default_selection_agree": count(d, sel), "default_held_out_agree": count(d, held),
+            "at_selected": at(chosen), "at_default": at(d),
+            "every_row_holds_at": everywhere,
+            "most_rows_at": labels[best_all], "most_rows_agree": count(best_all,
+                                                                       list(range(len(rows)))),
+            "never_agree": never,
+            "contradicting_pairs": contradictions,
+        },
+    }
+
+
+def identify_comparisons(summary: Mapping[str, Any]):
+    """The study's rows for the report's table (beyond the paper: no verdict of its own)."""
+    from octoarm.experiments.common import Comparison
+
+    c = summary["consistency"]
+    n = len(summary["rows"])
+    pairs = c["contradicting_pairs"]
+    rows = [
+        Comparison("identify", f"setting chosen on the rows {', '.join(SELECTION)} (most agreeing; "
+                   "ties to the first listed)", "(not stated)",
+                   f"{c['selected']}: {c['selection_agree']} of {c['selection_total']} agree "
+                   f"(spec default {c['default_selection_agree']})", agrees=None),
+        Comparison("identify", "held-out rows that agree at the chosen setting, no parameter "
+                   "changed after seeing them", "(all)",
+                   f"{c['held_out_agree']} of {c['held_out_total']} (spec default "
+                   f"{c['default_held_out_agree']})", value=float(c["held_out_agree"]),
+                   agrees=None),
+        Comparison("identify", f"a point of the grid where all {n} rows agree", "(one model)",
+                   ", ".join(c["every_row_holds_at"]) or
+                   f"none; at most {c['most_rows_agree']} of {n} ({c['most_rows_at']})",
+                   agrees=None,
+                   explanation="" if c["every_row_holds_at"] else (
+                       f"never agreeing anywhere in the grid: {', '.join(c['never_agree']) or 'none'}"
+                       f"; pairs each agreeing somewhere but never together: {len(pairs)}"
+                       + (f" (e.g. {pairs[0]['rows'][0]} / {pairs[0]['rows'][1]})" if pairs
+                          else ""))),
+    ]
+    return tuple(rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class IdentifyResult:
+    """What :func:`run_identify` wrote: ``identify.nc``, the summary, the figure, the sweep's
+    point counts (``sweep``: its summary), and the report rows."""
+
+    dataset_path: Path
+    summary: Mapping[str, Any]
+    figures: Mapping[str, Path]
+    sweep: Mapping[str, Any]
+    comparisons: tuple
+
+
+def run_identify(out_dir: str | os.PathLike[str], *, quick: bool = False,
+                 sweep_file: str | os.PathLike[str] | None = None, executor=None,
+                 recompute: bool = False, retry_failed: bool = False, progress: bool = True,
+                 figures: bool = True) -> IdentifyResult:
+    """Run (or resume) the study into ``out_dir``; see the module docstring.
+
+    ``executor``: as :func:`octoarm.sweeps.engine.run_sweep` (None: in this process).
+    Writes ``identify.nc``, ``identify_summary.json`` and ``fig_identify.png``.
+    """
+    from octoarm.experiments.common import finite_json, write_summary
+    from octoarm.io.netcdf import read_dataset, write_and_load
+    from octoarm.sweeps.spec import point_folder
+    from octoarm.io.results import check_output_folder
+    from octoarm.sweeps.engine import run_sweep
+
+    out = check_output_folder(out_dir)
+    sweep = identify_sweep(quick=quick, path=sweep_file)
+    result = run_sweep(sweep, out / POINTS_FOLDER, executor, recompute=recompute,
+                       retry_failed=retry_failed, progress=progress, figures=False)
+    ds = read_dataset(result.dataset_path)
+    if "row_value" not in ds:  # every point failed: nothing to analyse
+        first = next(iter(result.summary["failures"]), "no point ran")
+        raise RuntimeError(f"identify: all {len(sweep.points)} points failed (see "
+                           f"{out / POINTS_FOLDER}/points/*/traceback.txt); the first error: {first}")
+    default = next(p for p in sweep.points if not p.values).config.to_dict()
+    ds = ds.assign_coords(change=("point", np.array(
+        [_change_label(p.values, default) for p in sweep.points], dtype=object)))
+    ds.attrs.update({"title": "octoarm identification study: the paper's verdict rows over the "
+                              "unstated choices",
+                     "selection_rows": " ".join(SELECTION), "quick": int(bool(quick))})
+    for name in ("figure", "study", "quantity"):
+        ds[f"row_{name}"] = ("row", np.array([getattr(r, name) for r in ROWS], dtype=object))
+    path = out / "identify.nc"
+    ds = write_and_load(ds, path, allow_nonfinite=[v for v in ds.data_vars
+                                                   if ds[v].dtype.kind == "f"])
+    summary = {**analyse(ds), "sweep": {k: v for k, v in result.summary.items()
+                                        if k != "figures"}}
+    c = summary["consistency"]
+    for key, index in (("at_selected", c["selected_index"]), ("at_default", c["default_index"])):
+        texts = _row_texts(point_folder(out / POINTS_FOLDER, sweep.points[index]))
+        for r, entry in c[key].items():
+            entry["text"] = texts.get(r, "not run")
+    comparisons = identify_comparisons(summary)
+    write_summary(out, "identify", finite_json(summary), comparisons)
+    figs: dict[str, Path] = {}
+    if figures:
+        from octoarm.plot.identify import figure_identify
+
+        figs["identify"] = figure_identify(ds, out / "fig_identify.png",
+                                           chosen=summary["consistency"]["selected_index"])
+    return IdentifyResult(path, summary, figs, result.summary, comparisons)
+
+
+def _row_texts(folder: Path) -> dict[str, str]:
+    """Each row's text (octoarm's value as the report writes it) at one point, from its file."""
+    from octoarm.io.netcdf import read_dataset
+
+    try:
+        ds = read_dataset(folder / VERDICTS_FILE)
+    except (OSError, ValueError):
+        return {}
+    return {str(r): str(t) for r, t in zip(ds["row"].values, ds["row_text"].values)}
+
+
+def read_identify(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The summary an earlier :func:`run_identify` wrote into ``folder``, or None."""
+    path = Path(folder) / "identify_summary.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+__all__ = ["IdentifyResult", "ROWS", "ROW_IDS", "RowSpec", "SELECTION", "analyse",
+           "bending_config", "robustness_at_probe_interval", "identify_comparisons", "identify_sweep", "read_identify",
+           "run_identify", "run_verdicts", "verdict_rows"]

@@ -1,0 +1,155 @@
+"""The identification study's logic (issue 16): the choice of the consistent setting on the
+declared rows, the held-out count, the contradictions, the grid's validation and the points'
+configurations. The study run end to end on a quick reproduction's files is in test_reproduce.py."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from octoarm.experiments.common import Comparison
+from octoarm.experiments.identify import (
+    ROW_IDS,
+    ROWS,
+    SELECTION,
+    analyse,
+    bending_config,
+    identify_sweep,
+    robustness_at_probe_interval,
+    verdict_rows,
+)
+from octoarm.io.config import ConfigError, apply_profile, merge, packaged_config, parse_config
+
+LABELS = ["spec default", "a=1", "b=2", "c=3"]
+
+
+def _dataset(agrees: np.ndarray, failed=(False, False, False, False)) -> xr.Dataset:
+    n_points = agrees.shape[0]
+    return xr.Dataset(
+        {"row_value": (("point", "row"), np.arange(agrees.size, dtype=float).reshape(agrees.shape)),
+         "row_agrees": (("point", "row"), agrees.astype(float)),
+         "failed": ("point", np.array(failed[:n_points])),
+         "error": ("point", np.array(["" if not f else "boom" for f in failed[:n_points]],
+                                     dtype=object))},
+        coords={"row": list(ROW_IDS), "change": ("point", LABELS[:n_points])})
+
+
+def _rows(*names):
+    return [ROW_IDS.index(n) for n in names]
+
+
+def test_the_setting_is_chosen_on_the_selection_rows_only_and_the_first_best_wins():
+    sel = _rows(*SELECTION)
+    held = [i for i in range(len(ROW_IDS)) if i not in sel]
+    agrees = np.zeros((4, len(ROW_IDS)))
+    agrees[0, sel[:2]] = 1          # the default: 2 of the selection
+    agrees[1, sel[:3]] = 1          # a: 3 of the selection, 2 held-out rows
+    agrees[1, held[:2]] = 1
+    agrees[2, sel[1:]] = 1          # b: 3 of the selection too (listed later), every held-out row
+    agrees[2, held] = 1
+    agrees[3, :] = 1                # c: everything, but the point failed
+    s = analyse(_dataset(agrees, failed=(False, False, False, True)))
+    c = s["consistency"]
+    # the held-out rows play no part in the choice: b's 15 held-out agreements do not win the tie
+    assert c["selected"] == "a=1" and c["selected_index"] == 1
+    assert (c["selection_agree"], c["selection_total"]) == (3, len(SELECTION))
+    assert (c["held_out_agree"], c["held_out_total"]) == (2, len(ROW_IDS) - len(SELECTION))
+    assert (c["default_selection_agree"], c["default_held_out_agree"]) == (2, 0)
+    assert c["every_row_holds_at"] == []  # the failed point does not count
+    assert c["most_rows_at"] == "b=2" and c["most_rows_agree"] == len(ROW_IDS) - 1
+    assert s["failed_points"] == {"c=3": "boom"}
+
+
+def test_rows_that_never_agree_together_are_named_with_their_points():
+    agrees = np.zeros((3, len(ROW_IDS)))
+    first, second = _rows("bend_area", "robust_tip")
+    agrees[1, first] = 1
+    agrees[2, second] = 1
+    c = analyse(_dataset(agrees))["consistency"]
+    assert c["contradicting_pairs"] == [{"rows": ["bend_area", "robust_tip"],
+                                         "agrees_first_at": ["a=1"], "agrees_second_at": ["b=2"]}]
+    assert set(c["never_agree"]) == set(ROW_IDS) - {"bend_area", "robust_tip"}
+    agrees[2, first] = 1  # now they agree together at b: no contradiction left
+    assert analyse(_dataset(agrees))["consistency"]["contradicting_pairs"] == []
+
+
+def test_a_point_where_every_row_agrees_is_found():
+    agrees = np.zeros((3, len(ROW_IDS)))
+    agrees[2, :] = 1
+    c = analyse(_dataset(agrees))["consistency"]
+    assert c["every_row_holds_at"] == ["b=2"] and c["never_agree"] == []
+
+
+def test_sensitivity_records_each_change_and_flip_against_the_default():
+    agrees = np.zeros((2, len(ROW_IDS)))
+    agrees[0, 0] = 1  # the default agrees on the first row, "a" does not
+    s = analyse(_dataset(agrees))["sensitivity"]
+    first = s[ROW_IDS[0]]
+    assert first["default_agrees"] is True and first["flipped_by"] == ["a=1"]
+    assert first["points"]["a=1"]["change"] == len(ROW_IDS)  # values 0.. by row, point-major
+    assert s[ROW_IDS[1]]["flipped_by"] == []
+
+
+def test_verdict_rows_are_matched_by_study_figure_and_the_start_of_the_quantity():
+    spec = ROWS[0]
+    comparisons = {spec.study: [Comparison(spec.figure, spec.quantity + ", median (deg)", "p",
+                                           "1.5 deg", 1.5, True)],
+                   "bending": [Comparison("Fig. 99", ROWS[8].quantity, "p", "x", 2.0, False)]}
+    rows = verdict_rows(comparisons)
+    assert rows[spec.id]["value"] == 1.5 and rows[spec.id]["agrees"] is True
+    assert rows[ROWS[8].id]["value"] is None  # another figure: not the row
+    assert len(rows) == len(ROWS) == 19
+
+
+def _sweep_file(tmp_path, text):
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, says", [
+    ('[base]\nrun = "reaching"\nprofile = "quick"\n[[points]]\n', "runs 'verdicts' points"),
+    ('[base]\nrun = "verdicts"\n[[points]]\n"probe.interval_s" = 0.001\n', "no point without"),
+    ('[base]\nrun = "verdicts"\n[axes]\n"probe.interval_s" = [0.001]\n', "as [[points]]"),
+    ('[base]\nrun = "verdicts"\n[[points]]\n[[points]]\n"probe.interval" = 0.001\n',
+     "probe.interval"),
+])
+def test_a_bad_grid_is_one_error_naming_it(tmp_path, text, says):
+    with pytest.raises(ConfigError) as err:
+        identify_sweep(path=_sweep_file(tmp_path, text))
+    assert says in str(err.value) and "grid.toml" in str(err.value)
+
+
+def test_the_packaged_grids_start_from_the_spec_default():
+    for quick in (True, False):
+        sweep = identify_sweep(quick=quick)
+        assert sweep.points[0].values == {}
+        assert len(sweep.points) >= 6
+
+
+def _reaching(**changes):
+    """A point's configuration: the quick reaching one with the bending study's settings."""
+    bending = apply_profile(packaged_config("bending"), "quick")["study"]["bending"]
+    cfg = parse_config(merge(apply_profile(packaged_config("reaching"), "quick"),
+                             {"study": {"bending": bending}}))
+    return cfg.replace(changes) if changes else cfg
+
+
+def test_the_robustness_rows_follow_the_probe_interval():
+    at_2ms = _reaching()
+    assert robustness_at_probe_interval(at_2ms) is at_2ms  # baseline already the probe's
+    moved = robustness_at_probe_interval(_reaching(**{"probe.interval_s": 5e-4}))
+    rob = moved.study.robustness
+    assert rob.baseline_interval_s == 5e-4 and list(rob.intervals_s) == [5e-4]
+    assert moved.probe.interval_s == 5e-4
+
+
+def test_the_bending_point_takes_the_probe_muscle_and_bending_settings_not_the_arm():
+    cfg = _reaching(**{"probe.static_pressure_load": "configuration_only",
+                       "probe.interval_s": 1e-3, "arm.width_tip_m": 0.002,
+                       "study.bending.level": "weaker_fixed"})
+    bend = bending_config(cfg)
+    assert bend.probe == cfg.probe
+    assert bend.muscle == cfg.muscle
+    assert bend.study.bending.level.value == "weaker_fixed"
+    packaged = parse_config(packaged_config("bending"))
+    assert bend.arm == packaged.arm and bend.activation == packaged.activation
