@@ -22,10 +22,12 @@ from octoarm.io.config import ConfigError, apply_profile, merge, packaged_config
 LABELS = ["spec default", "a=1", "b=2", "c=3"]
 
 
-def _dataset(agrees: np.ndarray, failed=(False, False, False, False)) -> xr.Dataset:
+def _dataset(agrees: np.ndarray, failed=(False, False, False, False), value=None) -> xr.Dataset:
     n_points = agrees.shape[0]
+    if value is None:
+        value = np.arange(agrees.size, dtype=float).reshape(agrees.shape)
     return xr.Dataset(
-        {"row_value": (("point", "row"), np.arange(agrees.size, dtype=float).reshape(agrees.shape)),
+        {"row_value": (("point", "row"), value),
          "row_agrees": (("point", "row"), agrees.astype(float)),
          "failed": ("point", np.array(failed[:n_points])),
          "error": ("point", np.array(["" if not f else "boom" for f in failed[:n_points]],
@@ -47,16 +49,35 @@ def test_the_setting_is_chosen_on_the_selection_rows_only_and_the_first_best_win
     agrees[2, sel[1:]] = 1          # b: 3 of the selection too (listed later), every held-out row
     agrees[2, held] = 1
     agrees[3, :] = 1                # c: everything, but the point failed
-    s = analyse(_dataset(agrees, failed=(False, False, False, True)))
+    # the selection rows' values exactly at the paper's claims (0 deg, 30 deg, 0 %, 41 %)
+    value = np.zeros(agrees.shape)
+    value[:, sel] = [0.0, 30.0, 0.0, 41.0]
+    s = analyse(_dataset(agrees, failed=(False, False, False, True), value=value))
     c = s["consistency"]
-    # the held-out rows play no part in the choice: b's 15 held-out agreements do not win the tie
+    # the held-out rows play no part in the choice: b's 15 held-out agreements do not win the
+    # tie (equally near the paper's claims: the first listed)
     assert c["selected"] == "a=1" and c["selected_index"] == 1
+    assert c["selection_miss"] == 0.0
     assert (c["selection_agree"], c["selection_total"]) == (3, len(SELECTION))
     assert (c["held_out_agree"], c["held_out_total"]) == (2, len(ROW_IDS) - len(SELECTION))
     assert (c["default_selection_agree"], c["default_held_out_agree"]) == (2, 0)
     assert c["every_row_holds_at"] == []  # the failed point does not count
     assert c["most_rows_at"] == "b=2" and c["most_rows_agree"] == len(ROW_IDS) - 1
     assert s["failed_points"] == {"c=3": "boom"}
+
+
+def test_a_tie_goes_to_the_setting_nearest_the_papers_claims_on_the_selection_rows():
+    sel = _rows(*SELECTION)
+    agrees = np.zeros((3, len(ROW_IDS)))
+    agrees[1:, sel[:3]] = 1  # a and b: the same three selection rows agree
+    value = np.zeros(agrees.shape)
+    value[:, sel] = [4.0, 25.0, 0.5, 80.0]   # misses 0.8 + 0.5 + 0.5 + 39/10.25
+    value[2, sel] = [1.0, 29.0, 0.2, 80.0]   # b: nearer on the first three
+    c = analyse(_dataset(agrees, value=value))["consistency"]
+    assert c["selected"] == "b=2"
+    assert c["selection_miss"] == pytest.approx(0.2 + 0.1 + 0.2 + 39 / 10.25)
+    value[2, sel[3]] = np.nan  # a selection row without a value is infinitely far
+    assert analyse(_dataset(agrees, value=value))["consistency"]["selected"] == "a=1"
 
 
 def test_rows_that_never_agree_together_are_named_with_their_points():

@@ -25,8 +25,9 @@ with the points (and, inside a point, the studies) it lacks.
   map;
 * *consistency*: the setting chosen on a declared subset of the rows
   (:data:`SELECTION`: the Section IV-A alignment of the reaching ellipses and
-  the Section VI robustness of Fig. 13), most of them agreeing, ties to the
-  point listed first; the other rows are then reported at that setting as
+  the Section VI robustness of Fig. 13): the most of them agreeing, ties to
+  the one nearest the paper's claims on those rows (:data:`SELECTION_MISS`),
+  then to the point listed first; the other rows are then reported at that setting as
   they come out, a test and not a fit. Whether one point of the grid makes
   every row agree at once, and if not, which rows never agree together
   while each agrees somewhere, with the points as evidence.
@@ -102,6 +103,18 @@ ROW_IDS: tuple[str, ...] = tuple(r.id for r in ROWS)
 #: IV-A alignment of the reaching ellipses (Fig. 2) and the Section VI robustness (Fig. 13).
 SELECTION: tuple[str, ...] = ("reach_alignment", "reach_bend_orientation", "robust_proximal",
                               "robust_tip")
+
+#: How far a selection row's value is from the paper's claim, in units of the band the study
+#: accepts (< 1 agrees): the tie-break between settings where as many selection rows agree
+#: (the smallest sum wins). Alignment: median |delta| over the 5 deg the reaching study accepts;
+#: bend orientation: distance from 30 deg over 10 deg; Fig. 13 proximal: the change over 1 %;
+#: Fig. 13 tip: distance from 41 % over the 25 % of it the robustness study accepts.
+SELECTION_MISS = {
+    "reach_alignment": lambda v: abs(v) / 5.0,
+    "reach_bend_orientation": lambda v: abs(v - 30.0) / 10.0,
+    "robust_proximal": lambda v: abs(v) / 1.0,
+    "robust_tip": lambda v: abs(v - 41.0) / (0.25 * 41.0),
+}
 
 #: The studies a point runs; the bending study on its own configuration.
 STUDIES = ("reaching", "theory", "robustness", "bending")
@@ -285,9 +298,15 @@ def analyse(ds: xr.Dataset) -> dict[str, Any]:
                           "default_agrees": None if np.isnan(agrees[d, i]) else bool(agrees[d, i]),
                           "points": per, "flipped_by": moved_by}
 
+    def miss(p):  # the tie-break: the selection rows' summed distance from the paper's claims
+        total = 0.0
+        for r, i in zip(SELECTION, sel):
+            total += np.inf if np.isnan(value[p, i]) else float(SELECTION_MISS[r](value[p, i]))
+        return total
+
     ok = [p for p in range(len(labels)) if not failed[p]]
-    scores = [count(p, sel) for p in ok]
-    chosen = ok[int(np.argmax(scores))] if ok else d  # argmax: the first of the best
+    # most selection rows agreeing; then the smallest summed miss; then the first listed
+    chosen = min(ok, key=lambda p: (-count(p, sel), miss(p), p)) if ok else d
     everywhere = [labels[p] for p in ok if count(p, list(range(len(rows)))) == len(rows)]
     sets = _agree_sets(agrees)
     somewhere = [i for i in range(len(rows)) if any(i in s for s in sets)]
@@ -317,6 +336,7 @@ def analyse(ds: xr.Dataset) -> dict[str, Any]:
         "consistency": {
             "selected": labels[chosen], "selected_index": int(chosen), "default_index": int(d),
             "selection_agree": count(chosen, sel), "selection_total": len(sel),
+            "selection_miss": miss(chosen), "default_selection_miss": miss(d),
             "held_out_agree": count(chosen, held), "held_out_total": len(held),
             "default_selection_agree": count(d, sel), "default_held_out_agree": count(d, held),
             "at_selected": at(chosen), "at_default": at(d),
@@ -338,7 +358,7 @@ def identify_comparisons(summary: Mapping[str, Any]):
     pairs = c["contradicting_pairs"]
     rows = [
         Comparison("identify", f"setting chosen on the rows {', '.join(SELECTION)} (most agreeing; "
-                   "ties to the first listed)", "(not stated)",
+                   "ties to the nearest to the paper's claims on them)", "(not stated)",
                    f"{c['selected']}: {c['selection_agree']} of {c['selection_total']} agree "
                    f"(spec default {c['default_selection_agree']})", agrees=None),
         Comparison("identify", "held-out rows that agree at the chosen setting, no parameter "
@@ -444,6 +464,6 @@ def read_identify(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
         return None
 
 
-__all__ = ["IdentifyResult", "ROWS", "ROW_IDS", "RowSpec", "SELECTION", "analyse",
+__all__ = ["IdentifyResult", "ROWS", "ROW_IDS", "RowSpec", "SELECTION", "SELECTION_MISS", "analyse",
            "bending_config", "robustness_at_probe_interval", "identify_comparisons", "identify_sweep", "read_identify",
            "run_identify", "run_verdicts", "verdict_rows"]

@@ -261,7 +261,7 @@ def _identify_section(identify: Mapping | None, figure: Path | None) -> list[str
         "the force split, the force-length curve, the tip width, ...; each setting on runs of its "
         "own, <code>octoarm identify</code>, docs/identify.md). The setting was chosen on the rows "
         f"{html.escape(', '.join(identify['selection_rows']))} only (declared before any ran; the "
-        "most agreeing, ties to the first listed): <b>"
+        "most agreeing, ties to the one nearest the paper's claims on them): <b>"
         f"{html.escape(c['selected'])}</b>, where {c['selection_agree']} of "
         f"{c['selection_total']} of them agree (spec default {c['default_selection_agree']}). "
         f"Of the other rows, not looked at in choosing, {c['held_out_agree']} of "
