@@ -33,7 +33,13 @@ Keys (units in the names; MODEL.md sections in parentheses)::
       hill:        sigma_max, v_max_per_lm, fv_smoothing, c_visc (one number or
                    [ventral, dorsal, transverse]), velocity_dependent,
                    curves = "placeholder" (4.5) or a [muscle.curves] table
-                   (active_lambda, active_value, passive_lambda, passive_value)
+                   (active_lambda, active_value, passive_lambda, passive_value);
+                   with the placeholder, the family that contains it (issue 16,
+                   dimensionless, lambda = l/l_m; absent: the placeholder's value):
+                   active_zero_low (lower zero of f_a, in (0, 1), placeholder 0.4),
+                   active_zero_high (upper zero, > 1, placeholder 1.6),
+                   active_exponent (p of f_a = 1 - |(lambda - 1)/w|^p, in [1.5, 8],
+                   placeholder 2)
       linear:      active_modulus, passive_modulus, damping_coefficient (one number or
                    three per group), zero_force_fraction
     [initial]      posture = "straight" | "bent" (9.1)
@@ -138,6 +144,9 @@ _WAVE = {"a_max": 1.0, "tau_s": 0.02, "t0_s": 0.0, "travel_time_s": 1.0, "gain_v
 _BEND = {"transverse": 0.5}
 _HILL = {"sigma_max": 80000.0, "v_max_per_lm": 10.0, "fv_smoothing": 0.02, "c_visc": 0.0,
          "velocity_dependent": True}
+#: The force-length family's keys at the placeholder (MODEL.md 4.5), and its exponent range.
+_FAMILY = {"active_zero_low": 0.4, "active_zero_high": 1.6, "active_exponent": 2.0,
+           "exponent_range": (1.5, 8.0)}
 _LINEAR = {"active_modulus": 132000.0, "passive_modulus": 2000.0, "damping_coefficient": 9.0,
            "zero_force_fraction": 0.8}
 _PROBE = {"force_n": 0.01, "interval_s": 0.002, "n_directions": 16, "chunk_size": 512}
@@ -151,7 +160,7 @@ VELOCITY_ATOL_M_S = 1e-7  # MODEL.md 8, as octoarm.sim.simulate.VELOCITY_ATOL_M_
 
 #: Name of each table of defaults above -> the same, read from the model's builders.
 _DEFAULTS = {"_ARM": _ARM, "_TAPERED": _TAPERED, "_WAVE": _WAVE, "_BEND": _BEND, "_HILL": _HILL,
-             "_LINEAR": _LINEAR, "_PROBE": _PROBE, "_POSTURE": _POSTURE, "_STEP": _STEP}
+             "_FAMILY": _FAMILY, "_LINEAR": _LINEAR, "_PROBE": _PROBE, "_POSTURE": _POSTURE, "_STEP": _STEP}
 
 
 def builder_defaults() -> dict[str, dict[str, Any]]:
@@ -160,6 +169,7 @@ def builder_defaults() -> dict[str, dict[str, Any]]:
     Keys as :data:`_DEFAULTS`, plus ``"_ATOL"`` (the absolute tolerances of
     :mod:`octoarm.sim.simulate`).
     """
+    from octoarm.model import muscle
     from octoarm.model.muscle import HillMuscleLaw, LinearMuscleLaw
     from octoarm.model.params import build_arm, tapered_arm
     from octoarm.model.posture import BentPosture
@@ -172,6 +182,10 @@ def builder_defaults() -> dict[str, dict[str, Any]]:
             "_WAVE": _keyword_defaults(TravellingWave.build),
             "_BEND": _keyword_defaults(DifferentialBend.build),
             "_HILL": _field_defaults(HillMuscleLaw), "_LINEAR": _field_defaults(LinearMuscleLaw),
+            "_FAMILY": {"active_zero_low": muscle.PLACEHOLDER_ZERO_LOW,
+                        "active_zero_high": muscle.PLACEHOLDER_ZERO_HIGH,
+                        "active_exponent": muscle.PLACEHOLDER_EXPONENT,
+                        "exponent_range": muscle.EXPONENT_RANGE},
             "_PROBE": _field_defaults(ProbeSettings), "_POSTURE": _field_defaults(BentPosture),
             "_STEP": _field_defaults(StepControl),
             "_ATOL": {"position": simulate.POSITION_ATOL_M,
@@ -279,10 +293,42 @@ class HillMuscleConfig(_Table):
         float(_HILL["c_visc"]))
     velocity_dependent: Flag = _HILL["velocity_dependent"]
     curves: Literal["placeholder"] | TabulatedCurvesConfig = "placeholder"
+    # the family that contains the placeholder (issue 16); None: the placeholder's value
+    active_zero_low: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0,
+                                            lt=1)] | None = None
+    active_zero_high: Annotated[float, Field(strict=True, allow_inf_nan=False,
+                                             gt=1)] | None = None
+    active_exponent: Annotated[float, Field(strict=True, allow_inf_nan=False,
+                                            ge=_FAMILY["exponent_range"][0],
+                                            le=_FAMILY["exponent_range"][1])] | None = None
+
+    @model_validator(mode="after")
+    def _family_needs_the_placeholder(self):
+        if not isinstance(self.curves, str):
+            for key in FAMILY_KEYS:
+                if getattr(self, key) is not None:
+                    raise ConfigError(f"muscle.{key} = {getattr(self, key)!r}: applies to "
+                                      "curves = 'placeholder' only, not to a [muscle.curves] "
+                                      "table")
+        return self
+
+
+#: The ``[muscle]`` keys of the force-length family (law = "hill", curves = "placeholder").
+FAMILY_KEYS = ("active_zero_low", "active_zero_high", "active_exponent")
 
 
 class LinearMuscleConfig(_Table):
     """``[muscle] law = "linear"`` (MODEL.md 4.6)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_family_keys(cls, data):
+        for key in FAMILY_KEYS:
+            if isinstance(data, Mapping) and key in data:
+                raise ConfigError(f"muscle.{key} = {_SHORT.repr(_plain(data[key]))}: applies to "
+                                  "law = 'hill' with curves = 'placeholder' only, not to "
+                                  "law = 'linear'")
+        return data
 
     law: Literal["linear"] = "linear"
     active_modulus: NonNegative = float(_LINEAR["active_modulus"])
@@ -980,17 +1026,24 @@ def build_muscle_law(muscle: HillMuscleConfig | LinearMuscleConfig) -> MuscleLaw
         HillMuscleLaw,
         LinearMuscleLaw,
         PlaceholderCurves,
+        PlaceholderFamilyCurves,
         TabulatedCurves,
     )
 
     if isinstance(muscle, LinearMuscleConfig):
         return LinearMuscleLaw(**_fields(muscle, "law"))
-    if muscle.curves == "placeholder":
-        curves = PlaceholderCurves()
-    else:
+    family = {key: getattr(muscle, key) for key in FAMILY_KEYS}
+    if muscle.curves != "placeholder":
         curves = _built("muscle.curves",
                         lambda: TabulatedCurves.from_tables(**_fields(muscle.curves)))
-    return HillMuscleLaw(curves=curves, **_fields(muscle, "law", "curves"))
+    elif all(v is None for v in family.values()):
+        curves = PlaceholderCurves()
+    else:  # any key set: the family (equal to the placeholder where all are at its values)
+        values = {key: _FAMILY[key] if v is None else v for key, v in family.items()}
+        curves = _built("muscle", lambda: PlaceholderFamilyCurves.from_zeros(
+            zero_low=values["active_zero_low"], zero_high=values["active_zero_high"],
+            exponent=values["active_exponent"]))
+    return HillMuscleLaw(curves=curves, **_fields(muscle, "law", "curves", *FAMILY_KEYS))
 
 
 def build_params(cfg: Config) -> ArmParams:
@@ -1148,6 +1201,7 @@ def build_run(cfg: Config) -> tuple[ArmParams, ArmState, ActivationSchedule, np.
 
 __all__ = [
     "ALL_SECTIONS",
+    "FAMILY_KEYS",
     "MAX_PERTURBATION_RELATIVE",
     "PACKAGED_CONFIGS",
     "PERTURBED_PARAMETERS",

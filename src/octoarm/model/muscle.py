@@ -16,9 +16,10 @@ smoothed to C^1 over a band of width ``w = fv_smoothing`` around each kink
     |v* - 0.8| < w/2:  f_v = 1.8 - (0.8 + w/2 - v*)^2 / (2 w)
 
 Force-length curves are strategies (:class:`ForceLengthCurves`): the
-placeholder of MODEL.md 4.5 (:class:`PlaceholderCurves`, the default, [REC])
-or tabulated data with monotone cubic (Fritsch-Carlson / PCHIP)
-interpolation (:class:`TabulatedCurves`).
+placeholder of MODEL.md 4.5 (:class:`PlaceholderCurves`, the default, [REC]),
+a family that contains it (:class:`PlaceholderFamilyCurves`: the zeros of f_a
+and the exponent of its top as parameters, issue 16) or tabulated data with
+monotone cubic (Fritsch-Carlson / PCHIP) interpolation (:class:`TabulatedCurves`).
 
 The linear variant of MODEL.md 4.6 (:class:`LinearMuscleLaw`) is offered as
 an option::
@@ -40,6 +41,8 @@ order of :mod:`octoarm.model.layout` (:func:`per_muscle`).
 from __future__ import annotations
 
 import abc
+import math
+from decimal import Decimal
 
 import equinox as eqx
 import jax
@@ -154,6 +157,148 @@ class PlaceholderCurves(ForceLengthCurves):
     @property
     def name(self) -> str:
         return "placeholder"
+
+
+#: The family's parameters at MODEL.md 4.5's placeholder: zeros of f_a at 0.4 and 1.6, exponent 2.
+PLACEHOLDER_ZERO_LOW = 0.4
+PLACEHOLDER_ZERO_HIGH = 1.6
+PLACEHOLDER_EXPONENT = 2.0
+#: The exponents :class:`PlaceholderFamilyCurves` accepts: p = 1.5 is a sharp peak at lambda = 1
+#: (infinite curvature there), p = 8 a nearly flat top; outside this range the curve is a cusp
+#: (p <= 1: a kink at the optimum) or a plateau with walls, neither a force-length curve.
+EXPONENT_RANGE = (1.5, 8.0)
+
+
+def width_of_zero(zero: float) -> float:
+    """|zero - 1| of a concrete zero of f_a, computed on its shortest decimal and rounded once.
+
+    A zero written 1.6 (in a configuration or in code) means the decimal 1.6, whose distance to
+    1 is 0.6; in binary 1.6 - 1 is 0.6000000000000001, which would move every value of the
+    placeholder's upper limb by an ulp. Rounded this way the placeholder's zeros give its
+    width 0.6 exactly on both sides.
+    """
+    return float(abs(Decimal(repr(float(zero))) - 1))
+
+
+def _zero_of_width(width: float, side: int) -> float:
+    """The zero 1 + side * width of a concrete width, as the decimal that :func:`width_of_zero`
+    maps back to it (1 - 0.9 gives 0.1, not 0.09999999999999998)."""
+    return float(1 + side * Decimal(repr(float(width))))
+
+
+def _abs_power(u: Array, p: float) -> Array:
+    """|u|^p for a static exponent: an integer power where p is integral (u^2 for p = 2, the
+    placeholder's arithmetic), else |u| ** p."""
+    if float(p).is_integer():
+        n = int(p)
+        return u**n if n % 2 == 0 else jnp.abs(u) ** n
+    return jnp.abs(u) ** p
+
+
+def _is_concrete_scalar(a) -> bool:
+    return not isinstance(a, jax.core.Tracer) and np.ndim(a) == 0
+
+
+class PlaceholderFamilyCurves(ForceLengthCurves):
+    """A family of force-length curves that contains MODEL.md 4.5's placeholder (issue 16).
+
+    f_a(lambda) = max(0, 1 - |(lambda - 1)/w|^p), with ``width_below`` w = 1 - zero_low
+    for lambda < 1 and ``width_above`` w = zero_high - 1 above (dimensionless; f_a vanishes
+    at the zeros and beyond, f_a(1) = 1). ``exponent`` p shapes the top: p = 2 the
+    placeholder's parabola, f_a''(1) = -2/w^2; p > 2 flatter (f_a''(1) = 0), p < 2 more
+    peaked; p in :data:`EXPONENT_RANGE`. f_p is the placeholder's, scaled by the upper
+    width: 0 for lambda <= 1, (exp(k (lambda - 1)/w_above) - 1)/(e^k - 1) above
+    (``passive_shape`` k = 4; f_p(zero_high) = 1).
+
+    At the defaults (widths 0.6, p = 2, k = 4) every value and derivative is
+    :class:`PlaceholderCurves`'s bit for bit: the arithmetic is the same (each side's
+    quotient (lambda - 1)/w picked by ``jnp.where``, an integer power for integral p). The widths and k are float64 leaves (a
+    sweep over the zeros batches); p is static (each exponent compiles once). Build from the
+    zeros with :meth:`from_zeros`.
+    """
+
+    width_below: Array = eqx.field(converter=_as_f64, default=0.6)
+    width_above: Array = eqx.field(converter=_as_f64, default=0.6)
+    exponent: float = eqx.field(static=True, converter=float, default=PLACEHOLDER_EXPONENT)
+    passive_shape: Array = eqx.field(converter=_as_f64, default=4.0)
+
+    def __check_init__(self):
+        lo, hi = EXPONENT_RANGE
+        if not (math.isfinite(self.exponent) and lo <= self.exponent <= hi):
+            raise ValueError(f"PlaceholderFamilyCurves.exponent must be in [{lo}, {hi}]; "
+                             f"got {self.exponent}")
+        for name, upper in (("width_below", 1.0), ("width_above", math.inf),
+                            ("passive_shape", math.inf)):
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            arr = np.asarray(value)
+            if not np.all(np.isfinite(arr) & (arr > 0) & (arr < upper)):
+                bound = "in (0, 1) (the lower zero 1 - width_below in (0, 1))" if upper == 1.0 \
+                    else "finite and > 0"
+                raise ValueError(f"PlaceholderFamilyCurves.{name} must be {bound}; got {arr}")
+
+    @classmethod
+    def from_zeros(cls, zero_low: float = PLACEHOLDER_ZERO_LOW,
+                   zero_high: float = PLACEHOLDER_ZERO_HIGH,
+                   exponent: float = PLACEHOLDER_EXPONENT,
+                   passive_shape: float = 4.0) -> PlaceholderFamilyCurves:
+        """The family with f_a = 0 at ``zero_low`` in (0, 1) and ``zero_high`` > 1 (in units
+        of l_m), exponent p in :data:`EXPONENT_RANGE`; widths by :func:`width_of_zero`."""
+        zero_low, zero_high = float(zero_low), float(zero_high)
+        if not (math.isfinite(zero_low) and 0.0 < zero_low < 1.0):
+            raise ValueError(f"zero_low (the lower zero of f_a, lambda = l/l_m) must be in "
+                             f"(0, 1); got {zero_low}")
+        if not (math.isfinite(zero_high) and zero_high > 1.0):
+            raise ValueError(f"zero_high (the upper zero of f_a, lambda = l/l_m) must be finite "
+                             f"and > 1; got {zero_high}")
+        lo, hi = EXPONENT_RANGE
+        if not (math.isfinite(float(exponent)) and lo <= float(exponent) <= hi):
+            raise ValueError(f"exponent (of f_a around lambda = 1) must be in [{lo}, {hi}]; "
+                             f"got {exponent}")
+        return cls(width_of_zero(zero_low), width_of_zero(zero_high), exponent, passive_shape)
+
+    @property
+    def zero_low(self) -> float:
+        """The lower zero of f_a (lambda = l/l_m), for a concrete family."""
+        return _zero_of_width(self.width_below, -1)
+
+    @property
+    def zero_high(self) -> float:
+        """The upper zero of f_a (lambda = l/l_m), for a concrete family."""
+        return _zero_of_width(self.width_above, +1)
+
+    def active(self, lam):
+        # The placeholder's arithmetic, so that its defaults round as it does in any compiled
+        # context: each side divides by its scalar width and the quotient is picked (XLA turns
+        # x / scalar into x * (1/scalar); a division by a picked array width rounds
+        # differently), and the side is told by the sign of d, not by lam < 1 (a second use of
+        # lam changes how LLVM fuses lam - 1 into a multiply-add before it).
+        d = lam - 1.0
+        u = jnp.where(d < 0.0, d / self.width_below, d / self.width_above)
+        return jnp.maximum(0.0, 1.0 - _abs_power(u, self.exponent))
+
+    def passive(self, lam):
+        k = self.passive_shape
+        stretch = jnp.maximum(lam - 1.0, 0.0)
+        return (jnp.exp(k * stretch / self.width_above) - 1.0) / (jnp.exp(k) - 1.0)
+
+    @property
+    def name(self) -> str:
+        """``placeholder`` at the placeholder's parameters, else the family's parameters
+        (``placeholder-family(zero_low=0.1, zero_high=1.6, exponent=2.0)``); a batched or
+        traced family (no single curve) is ``placeholder-family``."""
+        leaves = (self.width_below, self.width_above, self.passive_shape)
+        if not all(_is_concrete_scalar(a) for a in leaves):
+            return "placeholder-family"
+        k = float(self.passive_shape)
+        if (float(self.width_below) == width_of_zero(PLACEHOLDER_ZERO_LOW)
+                and float(self.width_above) == width_of_zero(PLACEHOLDER_ZERO_HIGH)
+                and self.exponent == PLACEHOLDER_EXPONENT and k == 4.0):
+            return "placeholder"
+        shape = "" if k == 4.0 else f", passive_shape={k!r}"
+        return (f"placeholder-family(zero_low={self.zero_low!r}, zero_high={self.zero_high!r}, "
+                f"exponent={self.exponent!r}{shape})")
 
 
 def _pchip_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:

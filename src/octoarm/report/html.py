@@ -122,8 +122,11 @@ def model_choices(outputs: Mapping[str, StudyOutput]) -> list[tuple[str, str, st
     wave = cfg.activation.model_dump()
     posture = cfg.initial.model_dump()
     bend_arm = bend_cfg.arm
+    curves = getattr(law, "curves", None)  # a non-default family or a table says which
     rows = [
         ("12.1 force-length curves f_a, f_p", "data-driven curves in paper I, not readable",
+         f"{type(curves).__name__}: {curves.name}"
+         if curves is not None and curves.name != "placeholder" else
          f"{type(getattr(law, 'curves', law)).__name__} (MODEL.md 4.5 placeholder)"),
         ("12.2 drag", "reference areas, velocity, node split",
          (f"{params.drag_area.value} area, {params.drag_velocity.value} velocity, 1/4 split; "
