@@ -13,9 +13,12 @@ import numpy as np
 import pytest
 
 from octoarm.model.equilibrium import solve_equilibrium
+from octoarm.model.options import StaticPressureLoad
 from octoarm.model.params import tapered_arm
 from octoarm.model.posture import ArmState, BentPosture, bent_state
 from octoarm.sim.integrators import integrate_fixed
+from octoarm.sim.schedules import TravellingWave
+from octoarm.sim.simulate import simulate
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.limits import (
     MechanicalModel,
@@ -293,7 +296,7 @@ def arm():
     params = tapered_arm(N, length_m=0.036, width_base_m=0.012, width_tip_m=0.008, gravity=0.0)
     state = bent_state(params, BentPosture(straight_length_m=0.012, radius_m=0.02,
                                            bend_angle_deg=30.0))
-    act = jnp.full(3 * N + 1, 0.6)
+    act = jnp.full(3 * N + 1, 0.6, dtype=jnp.float64)  # not weakly typed: as a simulated reach's
     model = OctopusArmModel(params)
     return model, ArmState(state.positions[None], state.velocities[None]), act[None]
 
@@ -390,3 +393,100 @@ def test_relaxed_limit_singular_for_unactivated_arm(arm):
     assert not bool(active.singular.any()) and bool(jnp.isfinite(active.K).all())
     with pytest.raises(ValueError, match="rcond.*2.0"):
         relaxed_limit(model, states, acts, SITES, rcond=2.0)
+
+
+# ---- each static-force definition's limit as the interval shrinks, on a reach (issue 16) ------
+
+
+@pytest.fixture(scope="module")
+def reaching(arm):
+    """The ``arm`` fixture's arm 0.1 s into a reach: from its 30 deg bent posture under a 0.2 s
+    travelling wave (MODEL.md 9.1), so the arm moves (nodes up to 0.17 m/s) and the wave is
+    half-way (longitudinal activation 0.97 at the base, 0.5 in the middle, 0.03 at the tip)."""
+    model, states, _ = arm
+    params = model.params
+    schedule = TravellingWave.build(params, travel_time_s=0.2)
+    start = ArmState(states.positions[0], states.velocities[0])
+    traj = simulate(params, start, schedule, np.array([0.0, 0.05, 0.1]), progress=False)
+    return model, ArmState(traj.positions[-1:], traj.velocities[-1:]), traj.activations[-1:]
+
+
+def _tangential(model, states, k):
+    """t^T K t (N/m) of K (T, S, 2, 2) at every site, t the local unit tangent (T, S)."""
+    sites = jnp.arange(k.shape[1])
+    tangent = jax.vmap(lambda st: jax.vmap(lambda s: model.site_tangent(st, s))(sites))(states)
+    return np.einsum("tsi,tsij,tsj->ts", np.asarray(tangent), np.asarray(k), np.asarray(tangent))
+
+
+REACH_SITES = SITES  # the base and middle sites: the shapes, so the compilations, of the tests above
+# issue 16's criterion: the converging definition within 1 % of the instantaneous limit at 1 us.
+# Measured relative gaps of the small-force tangential estimate, sites 0, 1 (and the tip site 2):
+# 1e-4 s 0.054, 0.128 (0.024); 1e-5 s 7.2e-3, 2.9e-2 (6.2e-3); 1e-6 s 7.3e-4, 3.2e-3 (7.2e-4);
+# 1e-7 s 7.3e-5, 3.3e-4 (7.3e-5); the 16-direction estimate at 0.01 N equals the small-force
+# one to 4.5e-7
+REACH_INSTANT_AT_1E6_RTOL = 1e-2
+# gap per decade of dt from 1e-5 to 1e-6 s: the O(dt) term (measured 9.95, 8.9 (8.6); 10.0, 9.9
+# (9.8) a decade lower); from 1e-4 to 1e-5 s the next orders still count (measured 7.4, 4.4
+# (3.8)), so only "shrinks" is asserted there
+REACH_DECADE_BAND = (8.0, 12.0)
+
+
+def test_configuration_only_estimate_converges_on_a_reach(reaching):
+    """CONFIGURATION_ONLY: the static force is a function of the configuration alone, so the
+    probe force changes it only through the displacement it causes, dF = J dx, and the
+    tangential estimate tends to the instantaneous limit at O(dt) (module docstring of
+    octoarm.stiffness.limits) on a moving, activated arm too: the velocities and the wave
+    enter only at O(dt^3) in dx."""
+    model, states, acts = reaching
+    co = model.static_variants.index(StaticPressureLoad.CONFIGURATION_ONLY)
+    inst = instantaneous_limit(model, states, acts, REACH_SITES)
+    assert bool(inst.finite[..., co].all())
+    k_inst = _tangential(model, states, inst.K[:, :, co])
+    assert np.all(k_inst > 0)
+    gaps = []
+    for dt in (1e-4, 1e-5, 1e-6):
+        k = linear_response_stiffness(model, states, acts, REACH_SITES, dt).K[:, :, co]
+        gaps.append(np.abs(_tangential(model, states, k) / k_inst - 1.0))
+    assert np.all(gaps[0] > gaps[1]), gaps
+    ratio = gaps[1] / gaps[2]
+    assert np.all((ratio > REACH_DECADE_BAND[0]) & (ratio < REACH_DECADE_BAND[1])), gaps
+    assert np.all(gaps[2] < REACH_INSTANT_AT_1E6_RTOL), gaps
+    # the paper's 16-direction estimator at its own small force (0.01 N) agrees
+    field = measure_stiffness(model, states, acts, REACH_SITES,
+                              ProbeSettings(force_n=0.01, interval_s=1e-6), progress=False)
+    k16 = _tangential(model, states, stiffness_field(field.probes, variant=co).K)
+    assert np.all(np.abs(k16 / k_inst - 1.0) < REACH_INSTANT_AT_1E6_RTOL), k16 / k_inst
+
+
+# log-log slope of the with-external tangential estimate against dt, per decade, measured on
+# this reach at sites 0, 1 (and the tip site 2): 1e-5..1e-4 s -1.51, -1.75 (-1.93) (the O(1/dt)
+# term is still large there: dt^2 K_t / C_t = 3.85, 1.97 (1.20) at 1e-4 s); 1e-6..1e-5 s
+# -1.92, -1.96 (-1.99); 1e-7..1e-6 s -1.991, -1.996 (-1.999)
+C_OVER_DT2_SLOPE_TOL = 0.1
+# dt^2 K_t against C_t at 1 us: the O(dt) relative term (measured 1.023, 1.010 (1.002))
+C_OVER_DT2_AT_1E6_RTOL = 5e-2
+
+
+def test_with_external_estimate_grows_as_c_over_dt_squared_on_a_reach(reaching):
+    """WITH_EXTERNAL: the static force counts the pressure's response to the probe force. The
+    multiplier answers the force at once, before anything moves (MODEL.md 5.4), so dF stays
+    finite (E B F) as dt -> 0 while dx ~ (dt^2/2) S a B F: the tangential estimate grows as
+    C_t/dt^2 with C_t = t^T C t of InstantaneousLimit.divergence. The slope is -2
+    asymptotically; on this arm the O(1/dt) term still bends it over 1e-5..1e-4 s (measured
+    -1.51 at the base site, see the constants), so -2 within 0.1 is asserted over 1e-6..1e-5 s,
+    and the slope's distance to -2 shrinks decade by decade."""
+    model, states, acts = reaching
+    we = model.static_variants.index(StaticPressureLoad.WITH_EXTERNAL)
+    inst = instantaneous_limit(model, states, acts, REACH_SITES)
+    assert not bool(inst.finite[..., we].any())
+    c_t = _tangential(model, states, inst.divergence[:, :, we])
+    assert np.all(c_t > 0)
+    dts = np.array([1e-4, 1e-5, 1e-6, 1e-7])
+    k_t = np.stack([_tangential(model, states, linear_response_stiffness(
+        model, states, acts, REACH_SITES, dt).K[:, :, we]) for dt in dts])
+    assert np.all(k_t > 0)
+    slopes = np.diff(np.log(k_t), axis=0) / np.diff(np.log(dts))[:, None, None]
+    off = np.abs(slopes + 2.0)
+    assert np.all(off[1] < C_OVER_DT2_SLOPE_TOL), slopes
+    assert np.all(off[0] > off[1]) and np.all(off[1] > off[2]), slopes
+    np.testing.assert_allclose(dts[2] ** 2 * k_t[2], c_t, rtol=C_OVER_DT2_AT_1E6_RTOL)
