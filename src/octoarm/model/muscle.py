@@ -212,9 +212,11 @@ class PlaceholderFamilyCurves(ForceLengthCurves):
 
     At the defaults (widths 0.6, p = 2, k = 4) every value and derivative is
     :class:`PlaceholderCurves`'s bit for bit: the arithmetic is the same (each side's
-    quotient (lambda - 1)/w picked by ``jnp.where``, an integer power for integral p). The widths and k are float64 leaves (a
-    sweep over the zeros batches); p is static (each exponent compiles once). Build from the
-    zeros with :meth:`from_zeros`.
+    quotient (lambda - 1)/w picked by ``jnp.where``, an integer power for integral p). The
+    widths and k are float64 leaves (a sweep over the zeros batches); p is static (each
+    exponent compiles once, and points of a sweep that differ in p run apart: an array
+    exponent picked at p = 2 changed how XLA fused the law, and the placeholder's rounding
+    with it). Build from the zeros with :meth:`from_zeros`.
     """
 
     width_below: Array = eqx.field(converter=_as_f64, default=0.6)
