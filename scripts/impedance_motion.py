@@ -35,7 +35,7 @@ import numpy as np
 
 from octoarm.model.equilibrium import solve_equilibrium
 from octoarm.model.forces import muscle_state
-from octoarm.model.params import tapered_arm
+from octoarm.model.params import StaticPressureLoad, tapered_arm
 from octoarm.model.posture import ArmState, straight_state
 from octoarm.sim.schedules import CoContractionGain, SigmoidProfile
 from octoarm.sim.simulate import simulate
@@ -251,7 +251,10 @@ def main(argv):
     slow, fig_path, json_path = args.slow, args.figure, args.numbers
     load = os.getloadavg()
     clock = time.perf_counter()
-    params = tapered_arm(N, length_m=0.048, width_base_m=0.012, width_tip_m=0.006, gravity=9.81)
+    # the probe checks fit the with-external static force, as when docs/data/impedance_motion.json
+    # was measured (the default became configuration-only in issue 16)
+    params = tapered_arm(N, length_m=0.048, width_base_m=0.012, width_tip_m=0.006, gravity=9.81,
+                         static_pressure_load=StaticPressureLoad.WITH_EXTERNAL)
     recs = [one_speed(params, 1.0, correct=True, probe=True, identity=True)]
     if slow:
         recs.append(one_speed(params, 2.0, correct=False, probe=False, identity=False))

@@ -23,6 +23,7 @@ from octoarm.stiffness.impedance import (
     velocity_perturbation_damping,
 )
 from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.model.options import StaticPressureLoad
 from octoarm.stiffness.limits import ArmMechanics, relaxed_limit
 
 # ---- the single segment of linear springs -----------------------------------------------
@@ -170,7 +171,10 @@ def test_bent_arm_k_symmetric_and_translational_part_is_the_relaxed_limit(bent_e
     assert float(np.max(np.asarray(imp.antisymmetric_norm))) < SYMMETRY_RTOL
     schur = k[:, :2, :2] - np.einsum("si,sj->sij", k[:, :2, 2], k[:, 2, :2]) / k[:, 2, 2, None, None]
     rel = relaxed_limit(model, state, acts, SITES)  # ForceSplit.EACH; HALF gives the same K
-    np.testing.assert_allclose(0.5 * schur, np.asarray(rel.stiffness()[0]), atol=SYMMETRY_RTOL * scale)
+    # the with-external static force balances the load in the equilibrium, so its relaxed limit
+    # is the load over the displacement; the configuration-only one's is not
+    we = model.static_variants.index(StaticPressureLoad.WITH_EXTERNAL)
+    np.testing.assert_allclose(0.5 * schur, np.asarray(rel.stiffness(we)[0]), atol=SYMMETRY_RTOL * scale)
     np.testing.assert_allclose(np.asarray(probe_convention(imp.K_translational[0])), 0.5 * schur,
                                atol=SYMMETRY_RTOL * scale)
     np.testing.assert_allclose(np.asarray(imp.K_translational[0]), schur, atol=SYMMETRY_RTOL * scale)

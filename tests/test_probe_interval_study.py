@@ -34,7 +34,10 @@ length_m = 0.036
 width_base_m = 0.012
 width_tip_m = 0.008
 """
-REACH = TINY_REACH_TOML  # the same 3-segment arm, bent, under a 0.2 s wave
+#: the spec's literal static force first, as in the reproduction's configurations: variant 0
+#: with-external, 1 configuration-only
+PROBE_VARIANTS = '\n[probe]\nstatic_pressure_load = "with_external"\n'
+REACH = TINY_REACH_TOML + PROBE_VARIANTS  # the same 3-segment arm, bent, under a 0.2 s wave
 BEND = ARM + """
 [initial]
 posture = "straight"
@@ -46,7 +49,7 @@ transverse = 0.5
 [simulation]
 duration_s = 0.5
 output_dt_s = 0.1
-"""
+""" + PROBE_VARIANTS
 
 # long probe (10 s, 16 steps) from the static equilibrium against the relaxed limit: transients
 # decayed (the N = 4 arm of tests/test_stiffness_limits.py: 4e-8)

@@ -192,12 +192,13 @@ def test_stiffness_against_probe_interval(small_arm):
 
 
 def test_with_external_tangential_stiffness_scales_as_inverse_interval(small_arm):
-    """With the pressure's response to the probe force counted as static (the default), dF keeps
+    """With the pressure's response to the probe force counted as static (MODEL.md 5.4 read
+    literally; not the default since issue 16), dF keeps
     a displacement-free part -G^T S^-1 G M^-1 F_ext while dx -> 0 between linearly (overdamped)
     and quadratically (inertial) in dt, so the tangential estimate diverges as dt^-p with
     1 <= p <= 2: halving dt multiplies K by 2 to 4 (measured here: 2.93, p = 1.55)."""
     params, state, act = small_arm
-    assert params.static_pressure_load is StaticPressureLoad.WITH_EXTERNAL
+    params = dataclasses.replace(params, static_pressure_load=StaticPressureLoad.WITH_EXTERNAL)
     durations = [0.001, 0.0005, 0.00025]
     k = np.array([
         np.asarray(_field(params, state, act, ProbeSettings(interval_s=d), sites=[1]).ellipse
@@ -271,7 +272,8 @@ def test_static_variants_fit_the_other_definition(small_arm):
 
     params, state, act = small_arm
     field = _field(params, state, act, sites=[1, 2])
-    other = dataclasses.replace(params, static_pressure_load=StaticPressureLoad.CONFIGURATION_ONLY)
+    kind = next(k for k in StaticPressureLoad if k is not params.static_pressure_load)
+    other = dataclasses.replace(params, static_pressure_load=kind)
     direct = _field(other, state, act, sites=[1, 2])
     refit = stiffness_field(field.probes, variant=1)
     np.testing.assert_allclose(np.asarray(refit.K), np.asarray(direct.K), rtol=1e-10, atol=1e-8)

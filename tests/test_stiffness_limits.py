@@ -292,8 +292,10 @@ SITES = [0, 1]
 
 @pytest.fixture(scope="module")
 def arm():
-    """A small bent arm, not at equilibrium, gravity off."""
-    params = tapered_arm(N, length_m=0.036, width_base_m=0.012, width_tip_m=0.008, gravity=0.0)
+    """A small bent arm, not at equilibrium, gravity off; its primary static-force definition
+    (variant 0) the spec's literal WITH_EXTERNAL, variant 1 the default CONFIGURATION_ONLY."""
+    params = tapered_arm(N, length_m=0.036, width_base_m=0.012, width_tip_m=0.008, gravity=0.0,
+                         static_pressure_load=StaticPressureLoad.WITH_EXTERNAL)
     state = bent_state(params, BentPosture(straight_length_m=0.012, radius_m=0.02,
                                            bend_angle_deg=30.0))
     act = jnp.full(3 * N + 1, 0.6, dtype=jnp.float64)  # not weakly typed: as a simulated reach's
@@ -315,7 +317,7 @@ def _rel_err(a, b):
 
 def test_short_probe_tends_to_instantaneous_limit(arm):
     """CONFIGURATION_ONLY: the small-force estimate tends to K_inst at O(dt). WITH_EXTERNAL (the
-    default): it diverges, dt^2 K(dt) tends to the coefficient C at O(dt), so K grows ~100-fold
+    spec read literally): it diverges, dt^2 K(dt) tends to the coefficient C at O(dt), so K grows ~100-fold
     per decade of dt while the other variant converges."""
     model, states, acts = arm
     sites = SITES

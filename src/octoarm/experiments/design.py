@@ -164,7 +164,7 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
     from octoarm.io.atomic import write_text_atomic
     from octoarm.io.netcdf import write_dataset
     from octoarm.io.results import check_output_folder
-    from octoarm.model.params import square_arm, tapered_arm
+    from octoarm.model.params import StaticPressureLoad, square_arm, tapered_arm
     from octoarm.model.posture import ArmState, straight_state
     from octoarm.stiffness.design import (
         DesignProblem,
@@ -179,11 +179,17 @@ def run_design(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
     spec = load_design(path)
     out = check_output_folder(out_dir)
     a, d, c = spec["arm"], spec["design"], spec["check"]
+    # the held arm is in a static equilibrium, where the with-external static force is the actual
+    # one and balances the load: its long-probe (relaxed) estimate is the quasi-static stiffness
+    # F/dx the design targets (the configuration-only force's is not, docs/identify.md)
+    we = StaticPressureLoad.WITH_EXTERNAL
     if a["shape"] == "tapered":
         params = tapered_arm(a["n_segments"], length_m=a["length_m"], width_base_m=a["width_base_m"],
-                             width_tip_m=a["width_tip_m"], gravity=a["gravity"])
+                             width_tip_m=a["width_tip_m"], gravity=a["gravity"],
+                             static_pressure_load=we)
     else:
-        params = square_arm(a["n_segments"], length_m=a["length_m"], gravity=a["gravity"])
+        params = square_arm(a["n_segments"], length_m=a["length_m"], gravity=a["gravity"],
+                            static_pressure_load=we)
     basis = activation_basis(a["n_segments"], Parameterisation(d["parameterisation"]), d["knots"])
     targets = tuple(SiteTarget(t["site"], K=t.get("K"), K_translational=t.get("K_translational"),
                                K_rotational=t.get("K_rotational"), weight=t["weight"])

@@ -172,8 +172,11 @@ METRIC_ATTRS = {
 
 def _case_results(case: ProbeCase, settings: ProbeIntervalStudyConfig, probe_cfg: ProbeConfig,
                   sites: np.ndarray, bar) -> dict:
-    """Every estimate and limit at one case, as NumPy arrays (variants in model.static_variants order)."""
-    model = OctopusArmModel(case.params, probe_steps=probe_cfg.steps, force_split=probe_cfg.force_split)
+    """Every estimate and limit at one case, as NumPy arrays (variants in model.static_variants order:
+    the study's ``[probe]`` definition first, for every case alike, whatever the case's own
+    configuration names)."""
+    params = dataclasses.replace(case.params, static_pressure_load=probe_cfg.static_pressure_load)
+    model = OctopusArmModel(params, probe_steps=probe_cfg.steps, force_split=probe_cfg.force_split)
     states = ArmState(case.state.positions[None], case.state.velocities[None])
     acts = jnp.asarray(case.activation)[None]
     tangent = np.asarray(geometry.boundary_tangents(case.state.positions))[sites + 1]

@@ -53,7 +53,9 @@ Keys (units in the names; MODEL.md sections in parentheses)::
                    atol_position_m, atol_velocity_m_s, max_step_s (8)
     [probe]        force_n, interval_s, n_directions, steps (fixed Rodas4 steps per
                    probe), force_split = "each" | "half", static_pressure_load =
-                   "with_external" | "configuration_only" (STIFFNESS.md 1-2)
+                   "configuration_only" (default: converges as the interval
+                   shrinks) | "with_external" (MODEL.md 5.4 read literally;
+                   the reproduction's configurations) (STIFFNESS.md 1-2)
     [study.NAME]   the settings of study NAME (see each *StudyConfig below)
     [perturbation] relative, seed, parameters_relative: a seeded random displacement of
                    the initial nodes and, as an option, a seeded relative change of the
@@ -136,7 +138,7 @@ _ARM = {"node_mass_kg": None, "muscle_area_m2": None, "muscle_law": None,
         "rest_over_optimal": 0.8, "rho_arm": 1042.0, "rho_sea": 1022.0, "gravity": 9.81,
         "c_tan": 0.0256, "c_per": 1.013, "baumgarte_zeta": 1.0, "baumgarte_omega": 200.0,
         "drag_area": DragArea.SIDE, "drag_velocity": DragVelocity.CENTROID,
-        "static_pressure_load": StaticPressureLoad.WITH_EXTERNAL, "clamp_base": True,
+        "static_pressure_load": StaticPressureLoad.CONFIGURATION_ONLY, "clamp_base": True,
         "base_condition": None, "surface_height_m": None}
 _TAPERED = {"n_segments": 20, "length_m": 0.24, "width_base_m": 0.015, "width_tip_m": 0.001}
 _WAVE = {"a_max": 1.0, "tau_s": 0.02, "t0_s": 0.0, "travel_time_s": 1.0, "gain_ventral": 1.0,
@@ -501,7 +503,8 @@ class ProbeConfig(_Table):
     ``n_directions`` equally spaced force directions; ``steps`` fixed Rodas4
     steps per probe interval; ``force_split``: each of the site's two nodes
     gets F_ext ("each") or F_ext / 2 ("half"); ``static_pressure_load``: the
-    static force's definition (:class:`~octoarm.model.params.StaticPressureLoad`).
+    static force's definition (:class:`~octoarm.model.params.StaticPressureLoad`; default
+    configuration-only, whose estimate converges as the interval shrinks).
     """
 
     force_n: Positive = float(_PROBE["force_n"])

@@ -39,20 +39,27 @@ class BaseCondition(enum.Enum):
 class StaticPressureLoad(enum.Enum):
     """Which loads the static pressure responds to (STIFFNESS.md 1, MODEL.md 5.4).
 
-    ``WITH_EXTERNAL`` (default): the static pressure is the multiplier with
-    every velocity term set to zero, computed from all the static loads,
-    the probe force included, as MODEL.md 5.4 lists f_static and as
-    STIFFNESS.md 1 defines it ("the pressure computed with all velocity
-    terms set to zero"): the paper's method as specified. In a static
-    equilibrium this is the actual pressure. Its response to the probe
-    force enters dF_static without any displacement, so the estimate scales
-    roughly as 1/dt_probe (reaching arm at t = 0.125 s, base site:
-    2.4e5 N/m at dt_probe = 1 ms, 8.1e4 N/m at 3 ms).
-    ``CONFIGURATION_ONLY``: the multiplier of the muscle elastic forces and
-    gravity alone, so the static force is a function of configuration and
-    activation only and the estimate converges as dt_probe shrinks (same
-    site: 1744 and 1716 N/m). The reaching study reports both; they give
-    differently oriented ellipses (see its summary).
+    ``CONFIGURATION_ONLY`` (the default, issue 16): the multiplier of the
+    muscle elastic forces and gravity alone, so the static force is a
+    function of configuration and activation only, K = -dF_static/dx is the
+    derivative the paper's eq. 2 defines, and the estimate converges as
+    dt_probe shrinks (to the instantaneous limit,
+    :func:`octoarm.stiffness.limits.instantaneous_limit`; reaching arm at
+    t = 0.125 s, base site: 1744 N/m at dt_probe = 1 ms, 1716 N/m at 3 ms).
+    ``WITH_EXTERNAL``: the static pressure is the multiplier with every
+    velocity term set to zero, computed from all the static loads, the probe
+    force included, as MODEL.md 5.4 lists f_static and as STIFFNESS.md 1
+    words it ("the pressure computed with all velocity terms set to zero"):
+    the spec read literally, and what the reproduction's configurations
+    (``configs/reaching.toml``, ``configs/bending.toml``) name, so that the
+    paper-comparison rows are those of the method as specified. In a static
+    equilibrium this is the actual pressure. Its response to the probe force
+    enters dF_static without any displacement, so the estimate grows as
+    C/dt_probe^2 as the interval shrinks (same site: 2.4e5 N/m at 1 ms,
+    8.1e4 N/m at 3 ms): at short intervals it measures the probe's inertia,
+    not a stiffness, which is why it is not the default.
+    The reaching study reports both; they give differently oriented ellipses
+    at 2 ms (see its summary and docs/identify.md).
     The pressure's response to the external force is always reported apart
     (``ForceBreakdown.pressure_external``).
     """

@@ -168,7 +168,7 @@ def build_arm(
     baumgarte_omega: float = 200.0,
     drag_area: DragArea = DragArea.SIDE,
     drag_velocity: DragVelocity = DragVelocity.CENTROID,
-    static_pressure_load: StaticPressureLoad = StaticPressureLoad.WITH_EXTERNAL,
+    static_pressure_load: StaticPressureLoad = StaticPressureLoad.CONFIGURATION_ONLY,
     clamp_base: bool = True,
     base_condition: BaseCondition | str | None = None,
     surface_height_m: float | None = None,
