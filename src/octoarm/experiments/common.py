@@ -250,7 +250,8 @@ def study_config(study: AbstractStudy, config: ConfigLike = None, *, quick: bool
 COMPUTING_CODE = ("model", "sim", "stiffness", "theory", "io", "batching.py", "runtime.py",
                   "experiments")
 #: Files inside COMPUTING_CODE that compute nothing a result holds.
-NOT_COMPUTING = ("experiments/reproduce.py", "experiments/registry.py", "experiments/ensemble.py")
+NOT_COMPUTING = ("experiments/reproduce.py", "experiments/registry.py", "experiments/ensemble.py",
+                 "experiments/identify.py")
 
 
 def code_version(root: Path | None = None) -> str:

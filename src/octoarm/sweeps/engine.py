@@ -152,7 +152,7 @@ def run_point(task: PointTask) -> PointOutcome:
         if task.run == SIMULATE:
             path, reused, ds = _simulate_point(cfg, folder, task.recompute)
         elif task.run == VERDICTS:
-            from octoarm.experiments.identify import run_verdicts
+            from octoarm.experiments.verdicts import run_verdicts
 
             path, reused, ds = run_verdicts(cfg, folder, recompute=task.recompute)
         else:

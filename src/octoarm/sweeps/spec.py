@@ -5,7 +5,7 @@ A sweep file (TOML) reads::
     [base]
     config = "reaching"        # a packaged configuration or a TOML path (relative to this file)
     run = "reaching"           # "simulate", a study's name (octoarm.experiments.registry) or
-                               # "verdicts" (every verdict row: octoarm.experiments.identify)
+                               # "verdicts" (every verdict row: octoarm.experiments.verdicts)
     profile = "quick"          # optional: the configuration's [profile.NAME]
     [base.set]                 # optional: dotted overrides applied to every point
     "arm.n_segments" = 5
@@ -57,7 +57,7 @@ from octoarm.io.config import (
 #: What a point may run besides a study: one simulation (``octoarm simulate``).
 SIMULATE = "simulate"
 #: ... or every verdict row of the paper on one configuration (the identification study's point,
-#: :func:`octoarm.experiments.identify.run_verdicts`): the reaching configuration, with the
+#: :func:`octoarm.experiments.verdicts.run_verdicts`): the reaching configuration, with the
 #: bending study's settings as its ``[study.bending]`` table.
 VERDICTS = "verdicts"
 
