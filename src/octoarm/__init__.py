@@ -49,6 +49,7 @@ _API: dict[str, str] = {
     "tapered_arm": "octoarm.model.params",
     "square_arm": "octoarm.model.params",
     "ArmState": "octoarm.model.posture",
+    "PlaceholderFamilyCurves": "octoarm.model.muscle",
     "force_breakdown": "octoarm.model.forces",
     "solve_equilibrium": "octoarm.model.equilibrium",
     # simulation
@@ -105,6 +106,8 @@ _API: dict[str, str] = {
     "run_study": "octoarm.experiments.common",
     "StudyOutput": "octoarm.experiments.common",
     "run_ensemble": "octoarm.experiments.ensemble",
+    "run_identify": "octoarm.experiments.identify",
+    "IdentifyResult": "octoarm.experiments.identify",
 }
 
 __all__ = ["__version__", *_API]
@@ -126,6 +129,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported eagerly
     from octoarm.experiments.common import StudyOutput, run_study
     from octoarm.experiments.ensemble import run_ensemble
+    from octoarm.experiments.identify import IdentifyResult, run_identify
     from octoarm.experiments.registry import STUDIES, get_study
     from octoarm.io.config import (
         Config,
@@ -147,6 +151,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the same names, imported e
         square_arm,
         tapered_arm,
     )
+    from octoarm.model.muscle import PlaceholderFamilyCurves
     from octoarm.model.posture import ArmState
     from octoarm.runtime import (
         Float64Required,
