@@ -1,5 +1,6 @@
 # octoarm: two entry points that work on a fresh clone.
-#   make reproduce   create .venv, install, run every study of the paper into out/ (report.html)
+#   make reproduce   create .venv, install, run every study of the paper and the identification
+#                    study into out/ (report.html)
 #   make test        create .venv if needed, install, run the test suite (and its fast part on
 #                    the newest Python found, in .venv-newest)
 #   make docs        build the documentation site (Sphinx, warnings as errors) into docs/_build/html
@@ -30,7 +31,7 @@ $(STAMP): pyproject.toml constraints.txt | $(PY)
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	$(VENV)/bin/octoarm reproduce -o out
+	$(VENV)/bin/octoarm reproduce --identify -o out
 
 # The suite runs on TEST_WORKERS processes (pytest-xdist), one test file per process at a
 # time so a file's shared fixtures are built once; most tests are single-threaded JAX
