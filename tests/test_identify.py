@@ -174,3 +174,23 @@ def test_the_bending_point_takes_the_probe_muscle_and_bending_settings_not_the_a
     assert bend.study.bending.level.value == "weaker_fixed"
     packaged = parse_config(packaged_config("bending"))
     assert bend.arm == packaged.arm and bend.activation == packaged.activation
+
+
+def test_identify_nc_keeps_a_key_some_points_leave_unset(tmp_path):
+    """A key only some points set (the force-length family's) is NaN at the others, and
+    identify.nc is still written and reads back, with each point's change from the default."""
+    from octoarm.experiments.identify import identify_dataset, write_identify
+    from octoarm.sweeps.combine import combine
+
+    sweep = identify_sweep(path=_sweep_file(tmp_path, '[base]\nrun = "verdicts"\nprofile = '
+                                            '"quick"\n[[points]]\n[[points]]\n'
+                                            '"muscle.active_zero_low" = 0.1\n'))
+    agrees = np.zeros((2, len(ROW_IDS)))
+    results = {i: _dataset(agrees[i:i + 1]).isel(point=0).drop_vars(["failed", "error", "change"])
+               .assign_attrs(config_toml="") for i in range(2)}
+    ds = write_identify(identify_dataset(sweep, combine(sweep, tmp_path, results)),
+                        tmp_path / "identify.nc")
+    zero = ds["muscle.active_zero_low"].values
+    assert np.isnan(zero[0]) and zero[1] == 0.1
+    assert list(ds["change"].values) == ["spec default", "active_zero_low=0.1"]
+    assert list(ds["row"].values) == list(ROW_IDS) and ds["row_agrees"].shape == (2, len(ROW_IDS))

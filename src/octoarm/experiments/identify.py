@@ -248,6 +248,34 @@ class IdentifyResult:
     comparisons: tuple
 
 
+def identify_dataset(sweep, combined: xr.Dataset, *, quick: bool = False) -> xr.Dataset:
+    """``identify.nc``'s dataset from the sweep's combined one: each point's change from the spec
+    default (``change``), the rows' figure, study and quantity, the declared selection rows."""
+    default = next(p for p in sweep.points if not p.values).config.to_dict()
+    ds = combined.assign_coords(change=("point", np.array(
+        [_change_label(p.values, default) for p in sweep.points], dtype=object)))
+    ds.attrs.update({"title": "octoarm identification study: the paper's verdict rows over the "
+                              "unstated choices",
+                     "selection_rows": " ".join(SELECTION), "quick": int(bool(quick))})
+    for name in ("figure", "study", "quantity"):
+        ds[f"row_{name}"] = ("row", np.array([getattr(r, name) for r in ROWS], dtype=object))
+    # a swept key a point leaves unset (the force-length family's, say) is NaN there: the
+    # configuration's default applies
+    for key in sweep.swept_keys:
+        if key in ds.coords and ds[key].dtype.kind == "f" and np.isnan(ds[key].values).any():
+            ds[key].attrs["comment"] = "NaN: not set at that point (the configuration's default)"
+    return ds
+
+
+def write_identify(ds: xr.Dataset, path: str | os.PathLike[str]) -> xr.Dataset:
+    """Write ``identify.nc`` atomically (NaN allowed: no verdict, no value, a key not set) and
+    return the dataset as it reads back."""
+    from octoarm.io.netcdf import write_and_load
+
+    return write_and_load(ds, path, allow_nonfinite=[v for v in ds.variables
+                                                     if ds[v].dtype.kind == "f"])
+
+
 def run_identify(out_dir: str | os.PathLike[str], *, quick: bool = False,
                  sweep_file: str | os.PathLike[str] | None = None, executor=None,
                  recompute: bool = False, retry_failed: bool = False, progress: bool = True,
@@ -258,9 +286,9 @@ def run_identify(out_dir: str | os.PathLike[str], *, quick: bool = False,
     Writes ``identify.nc``, ``identify_summary.json`` and ``fig_identify.png``.
     """
     from octoarm.experiments.common import finite_json, write_summary
-    from octoarm.io.netcdf import read_dataset, write_and_load
-    from octoarm.sweeps.spec import point_folder
+    from octoarm.io.netcdf import read_dataset
     from octoarm.io.results import check_output_folder
+    from octoarm.sweeps.spec import point_folder
     from octoarm.sweeps.engine import run_sweep
 
     out = check_output_folder(out_dir)
@@ -272,17 +300,8 @@ def run_identify(out_dir: str | os.PathLike[str], *, quick: bool = False,
         first = next(iter(result.summary["failures"]), "no point ran")
         raise RuntimeError(f"identify: all {len(sweep.points)} points failed (see "
                            f"{out / POINTS_FOLDER}/points/*/traceback.txt); the first error: {first}")
-    default = next(p for p in sweep.points if not p.values).config.to_dict()
-    ds = ds.assign_coords(change=("point", np.array(
-        [_change_label(p.values, default) for p in sweep.points], dtype=object)))
-    ds.attrs.update({"title": "octoarm identification study: the paper's verdict rows over the "
-                              "unstated choices",
-                     "selection_rows": " ".join(SELECTION), "quick": int(bool(quick))})
-    for name in ("figure", "study", "quantity"):
-        ds[f"row_{name}"] = ("row", np.array([getattr(r, name) for r in ROWS], dtype=object))
+    ds = write_identify(identify_dataset(sweep, ds, quick=quick), out / "identify.nc")
     path = out / "identify.nc"
-    ds = write_and_load(ds, path, allow_nonfinite=[v for v in ds.data_vars
-                                                   if ds[v].dtype.kind == "f"])
     summary = {**analyse(ds), "sweep": {k: v for k, v in result.summary.items()
                                         if k != "figures"}}
     c = summary["consistency"]
@@ -322,5 +341,6 @@ def read_identify(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
 
 
 __all__ = ["IdentifyResult", "ROWS", "ROW_IDS", "RowSpec", "SELECTION", "SELECTION_MISS",
-           "VERDICTS_FILE", "analyse", "bending_config", "robustness_at_probe_interval", "identify_comparisons", "identify_sweep", "read_identify",
-           "run_identify", "run_verdicts", "verdict_rows"]
+           "VERDICTS_FILE", "analyse", "bending_config", "identify_comparisons",
+           "identify_dataset", "identify_sweep", "read_identify", "robustness_at_probe_interval",
+           "run_identify", "run_verdicts", "verdict_rows", "write_identify"]
