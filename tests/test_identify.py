@@ -2,6 +2,9 @@
 declared rows, the held-out count, the contradictions, the grid's validation and the points'
 configurations. The study run end to end on a quick reproduction's files is in test_reproduce.py."""
 
+from importlib.resources import files
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -20,6 +23,8 @@ from octoarm.experiments.identify import (
 from octoarm.io.config import ConfigError, apply_profile, merge, packaged_config, parse_config
 
 LABELS = ["spec default", "a=1", "b=2", "c=3"]
+#: The packaged configurations (configs/ of the repository, inside the package).
+PACKAGED = Path(str(files("octoarm.configs")))
 
 
 def _dataset(agrees: np.ndarray, failed=(False, False, False, False), value=None) -> xr.Dataset:
@@ -194,3 +199,21 @@ def test_identify_nc_keeps_a_key_some_points_leave_unset(tmp_path):
     assert np.isnan(zero[0]) and zero[1] == 0.1
     assert list(ds["change"].values) == ["spec default", "active_zero_low=0.1"]
     assert list(ds["row"].values) == list(ROW_IDS) and ds["row_agrees"].shape == (2, len(ROW_IDS))
+
+
+def test_the_paper_consistent_configuration_is_a_point_of_the_grid_and_fits_every_study():
+    """configs/paper-consistent.toml is the grid's 0.5 ms point (the spec's static force), and
+    merges over every study's packaged configuration, full and quick, with the robustness
+    baseline at the probe interval."""
+    from octoarm.experiments.common import study_config
+    from octoarm.experiments.registry import STUDY_NAMES, get_study
+
+    path = PACKAGED / "paper-consistent.toml"
+    grid = identify_sweep()
+    point = next(p for p in grid.points if p.values == {"probe.interval_s": 5e-4})
+    for name in STUDY_NAMES:
+        for quick in (False, True):
+            cfg = study_config(get_study(name), path, quick=quick)
+            assert cfg.probe == point.config.probe, (name, quick)
+            rob = cfg.study.robustness
+            assert rob.baseline_interval_s == 5e-4 and 5e-4 in rob.intervals_s, (name, quick)
