@@ -23,8 +23,6 @@ from octoarm.experiments.identify import (
 from octoarm.io.config import ConfigError, apply_profile, merge, packaged_config, parse_config
 
 LABELS = ["spec default", "a=1", "b=2", "c=3"]
-#: The packaged configurations (configs/ of the repository, inside the package).
-PACKAGED = Path(str(files("octoarm.configs")))
 
 
 def _dataset(agrees: np.ndarray, failed=(False, False, False, False), value=None) -> xr.Dataset:
@@ -208,7 +206,7 @@ def test_the_paper_consistent_configuration_is_a_point_of_the_grid_and_fits_ever
     from octoarm.experiments.common import study_config
     from octoarm.experiments.registry import STUDY_NAMES, get_study
 
-    path = PACKAGED / "paper-consistent.toml"
+    path = Path(str(files("octoarm.configs").joinpath("paper-consistent.toml")))
     grid = identify_sweep()
     point = next(p for p in grid.points if p.values == {"probe.interval_s": 5e-4})
     for name in STUDY_NAMES:
