@@ -393,8 +393,10 @@ def bending_comparisons(summary: dict, alternatives: dict | None = None) -> tupl
         "one side and shortens the other by about w theta / N per segment, so the change of the "
         "longitudinal stiffness with the bend is set by the curvature of the active force-length "
         "curve f_a, which the papers do not give (MODEL.md 12.1: octoarm uses the placeholder "
-        "curves of MODEL.md 4.5); this is the most plausible cause and is not tested here. The "
-        "activation level across the sweep and the probe interval, also unstated, were tried"
+        "curves of MODEL.md 4.5). The identification study (octoarm identify, docs/identify.md) "
+        "tried a family of such curves (the lower zero at 0.1 instead of 0.4, exponents 1.5 and 3 "
+        "instead of the parabola's 2), the activation level across the sweep, the probe "
+        "interval and the static-force definition: none brings the change near -25 %"
         if (area or 0) < 0 else "the area does not fall as the paper's does")
         + alt_text(lambda s: pct(s["default"]["trend"].get("positive", {}).get("size_change_pct"))),
     ))

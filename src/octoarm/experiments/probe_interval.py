@@ -20,7 +20,7 @@ slowest, together with the exact quantities it approximates:
   the rest of the arm in static equilibrium), :mod:`octoarm.stiffness.limits`.
 
 Both static-force definitions (``StaticPressureLoad``) are reported: under
-``WITH_EXTERNAL`` (the spec's literal definition and the default) the
+``WITH_EXTERNAL`` (the spec's literal definition, which the reproduction names) the
 estimate diverges as dt -> 0, K ~ C / dt^2, so its instantaneous limit is
 the coefficient C (stored, and drawn as the asymptote C / dt^2); under
 ``CONFIGURATION_ONLY`` it converges to a finite K_inst.

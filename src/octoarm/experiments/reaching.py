@@ -545,12 +545,14 @@ def reaching_comparisons(summary: dict) -> tuple[Comparison, ...]:
         ))
     if alt:
         a = alt["median_abs_delta_orientation_away_deg"]
+        name = str(alt.get("static_pressure_load") or "configuration_only")
         rows.append(Comparison(
-            "Fig. 2 (alt.)", "as row 1 with the configuration-only static pressure (deg)",
+            "Fig. 2 (alt.)", f"as row 1 with the {name.replace('_', '-')} static pressure (deg)",
             "aligned with the tangent", fmt(a, "deg"), a, None if a is None else a < 5.0,
-            "the alternative definition of the static force (MODEL.md 5.4, StaticPressureLoad."
-            "CONFIGURATION_ONLY) turns the ellipses perpendicular to the arm; the default follows "
-            "the spec literally and reproduces the paper",
+            "" if a is not None and a < 5.0 else
+            f"the other definition of the static force (MODEL.md 5.4, StaticPressureLoad."
+            f"{name.upper()}) turns the ellipses away from the arm at this probe interval (the "
+            "identification study, docs/identify.md, maps both definitions over the interval)",
         ))
     return tuple(rows)
 

@@ -509,8 +509,8 @@ def robustness_comparisons(summary: dict) -> tuple[Comparison, ...]:
             f"{', '.join(iv)} against 2 ms, at 0.01 N, {label} (%)",
             "interval not stated", fmt(big, "%"), big, None,
             "the quantity itself depends on dt_probe (a definition, not an estimator error); with "
-            "the default static pressure (StaticPressureLoad.WITH_EXTERNAL) the estimate scales "
-            "roughly as 1/dt_probe; configuration-only: "
+            "the reproduction's static pressure (StaticPressureLoad.WITH_EXTERNAL) the estimate "
+            "scales roughly as 1/dt_probe; configuration-only: "
             + ", ".join(f"{k}: {fmt(v, '%')}" for k, v in t.get("max_abs_interval_change_pct_alt", {}).items()),
         ))
     return tuple(rows)
