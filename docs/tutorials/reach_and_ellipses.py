@@ -18,7 +18,7 @@ import octoarm
 
 octoarm.enable_x64()  # octoarm computes in 64-bit floats
 from octoarm.io.trajectory import segment_activation
-from octoarm.model.params import tapered_arm
+from octoarm.model.params import StaticPressureLoad, tapered_arm
 from octoarm.model.posture import ArmState, BentPosture, bent_state
 from octoarm.plot.arm import draw_arm
 from octoarm.sim.schedules import TravellingWave
@@ -27,7 +27,11 @@ from octoarm.stiffness.ellipse import ellipse_outline
 from octoarm.stiffness.interface import OctopusArmModel
 from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
 
-params = tapered_arm(n_segments=3, length_m=0.036, width_base_m=0.012, width_tip_m=0.008)
+# the static force as the reproduction reads MODEL.md 5.4 (the pressure's answer to the probe
+# force counted as static); octoarm's default, configuration-only, turns the ellipses across the
+# arm at a 2 ms probe (docs/stiffness.md, docs/identify.md)
+params = tapered_arm(n_segments=3, length_m=0.036, width_base_m=0.012, width_tip_m=0.008,
+                     static_pressure_load=StaticPressureLoad.WITH_EXTERNAL)
 state0 = bent_state(params, BentPosture(straight_length_m=0.012, radius_m=0.02, bend_angle_deg=30.0))
 # the front takes 50 ms from base to tip; tau: the sigmoid's rise time
 wave = TravellingWave.build(params, a_max=1.0, tau_s=0.01, travel_time_s=0.05)

@@ -170,7 +170,7 @@ EXPONENT_RANGE = (1.5, 8.0)
 
 
 def width_of_zero(zero: float) -> float:
-    """|zero - 1| of a concrete zero of f_a, computed on its shortest decimal and rounded once.
+    """``|zero - 1|`` of a concrete zero of f_a, computed on its shortest decimal and rounded once.
 
     A zero written 1.6 (in a configuration or in code) means the decimal 1.6, whose distance to
     1 is 0.6; in binary 1.6 - 1 is 0.6000000000000001, which would move every value of the
@@ -202,7 +202,7 @@ def _is_concrete_scalar(a) -> bool:
 class PlaceholderFamilyCurves(ForceLengthCurves):
     """A family of force-length curves that contains MODEL.md 4.5's placeholder (issue 16).
 
-    f_a(lambda) = max(0, 1 - |(lambda - 1)/w|^p), with ``width_below`` w = 1 - zero_low
+    ``f_a(lambda) = max(0, 1 - |(lambda - 1)/w|^p)``, with ``width_below`` w = 1 - zero_low
     for lambda < 1 and ``width_above`` w = zero_high - 1 above (dimensionless; f_a vanishes
     at the zeros and beyond, f_a(1) = 1). ``exponent`` p shapes the top: p = 2 the
     placeholder's parabola, f_a''(1) = -2/w^2; p > 2 flatter (f_a''(1) = 0), p < 2 more
