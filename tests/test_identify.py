@@ -215,3 +215,21 @@ def test_the_paper_consistent_configuration_is_a_point_of_the_grid_and_fits_ever
             assert cfg.probe == point.config.probe, (name, quick)
             rob = cfg.study.robustness
             assert rob.baseline_interval_s == 5e-4 and 5e-4 in rob.intervals_s, (name, quick)
+
+
+def test_a_grid_whose_every_point_fails_ends_in_one_line(tmp_path, monkeypatch, capsys):
+    """Each failed point is recorded; when none is left to analyse, ``octoarm identify`` says
+    so in one line naming the first error and where the tracebacks are (exit status 2)."""
+    import octoarm.experiments.verdicts as verdicts
+    from octoarm.cli import main
+
+    def fail(*args, **kwargs):
+        raise ValueError("no static equilibrium found (a stand-in failure)")
+
+    monkeypatch.setattr(verdicts, "run_verdicts", fail)
+    grid = _sweep_file(tmp_path, '[base]\nrun = "verdicts"\nprofile = "quick"\n[[points]]\n')
+    assert main(["identify", "--sweep", str(grid), "-o", str(tmp_path / "out"), "--serial",
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "all 1 points failed" in err and "a stand-in failure" in err and "traceback.txt" in err

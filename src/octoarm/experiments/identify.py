@@ -298,7 +298,7 @@ def run_identify(out_dir: str | os.PathLike[str], *, quick: bool = False,
     ds = read_dataset(result.dataset_path)
     if "row_value" not in ds:  # every point failed: nothing to analyse
         first = next(iter(result.summary["failures"]), "no point ran")
-        raise RuntimeError(f"identify: all {len(sweep.points)} points failed (see "
+        raise ValueError(f"all {len(sweep.points)} points failed (their tracebacks: "
                            f"{out / POINTS_FOLDER}/points/*/traceback.txt); the first error: {first}")
     ds = write_identify(identify_dataset(sweep, ds, quick=quick), out / "identify.nc")
     path = out / "identify.nc"
