@@ -430,10 +430,8 @@ def run_reproduce(args: argparse.Namespace) -> int:
 EXIT_POINTS_FAILED = 1
 
 
-def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sweep", type=Path, help="sweep file (TOML): base, axes, summary")
-    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
-                        help="output folder: points/, sweep.nc, sweep_summary.json, figures/")
+def _add_executor_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where and how a sweep's points run (``octoarm sweep``, ``octoarm identify``)."""
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786); "
@@ -445,9 +443,16 @@ def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recompute", action="store_true", help="recompute every point")
     parser.add_argument("--retry-failed", action="store_true",
                         help="rerun the points recorded as failed")
-    parser.add_argument("--zarr", action="store_true", help="also write DIR/sweep.zarr")
     parser.add_argument("--no-figures", action="store_true", help="write no figures")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _add_sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", type=Path, help="sweep file (TOML): base, axes, summary")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder: points/, sweep.nc, sweep_summary.json, figures/")
+    _add_executor_arguments(parser)
+    parser.add_argument("--zarr", action="store_true", help="also write DIR/sweep.zarr")
     parser.add_argument("--batch", type=int, default=None, metavar="N",
                         help="run points that differ only in numbers as vmapped batches of at "
                              "most N points, one task each (docs/sweeps.md)")
@@ -485,19 +490,7 @@ def _add_identify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sweep", type=Path, default=None, metavar="FILE",
                         help="the grid as a sweep file of [[points]] running 'verdicts' "
                              "(default: configs/identify.toml, or identify-quick.toml)")
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="run on the Dask cluster of this scheduler; DIR must be on a file "
-                            "system its workers share")
-    where.add_argument("--serial", action="store_true",
-                       help="run the points one after the other in this process")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="worker processes of the local cluster (default: one per core)")
-    parser.add_argument("--recompute", action="store_true", help="recompute every point")
-    parser.add_argument("--retry-failed", action="store_true",
-                        help="rerun the points recorded as failed")
-    parser.add_argument("--no-figures", action="store_true", help="write no figure")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_executor_arguments(parser)
 
 
 def run_identify_command(args: argparse.Namespace) -> int:

@@ -69,11 +69,14 @@ ROW_IDS: tuple[str, ...] = tuple(r.id for r in ROWS)
 STUDIES = ("reaching", "theory", "robustness", "bending")
 
 
+def is_row(spec: RowSpec, study: str, comparison) -> bool:
+    """Whether ``comparison`` (a study's ``Comparison`` row) of ``study`` is the row ``spec``."""
+    return (study == spec.study and comparison.figure == spec.figure
+            and comparison.quantity.startswith(spec.quantity))
+
+
 def _match(spec: RowSpec, comparisons) -> Any | None:
-    for c in comparisons:
-        if c.figure == spec.figure and c.quantity.startswith(spec.quantity):
-            return c
-    return None
+    return next((c for c in comparisons if is_row(spec, spec.study, c)), None)
 
 
 def verdict_rows(comparisons: Mapping[str, Sequence[Any]]) -> dict[str, dict[str, Any]]:
@@ -177,5 +180,5 @@ def run_verdicts(cfg: Config, folder: str | os.PathLike[str], *,
     return path, reused, ds
 
 
-__all__ = ["ROWS", "ROW_IDS", "RowSpec", "STUDIES", "VERDICTS_FILE", "bending_config",
+__all__ = ["ROWS", "ROW_IDS", "RowSpec", "STUDIES", "VERDICTS_FILE", "bending_config", "is_row",
            "robustness_at_probe_interval", "run_verdicts", "verdict_rows"]

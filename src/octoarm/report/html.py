@@ -236,16 +236,19 @@ def _identify_cell(study: str, row, identify: Mapping | None) -> str:
     the study's column; "-" for a row the study does not evaluate)."""
     if identify is None:
         return ""
-    from octoarm.experiments.identify import ROWS
+    from octoarm.experiments.verdicts import ROWS, is_row
 
-    spec = next((r for r in ROWS if r.study == study and r.figure == row.figure
-                 and row.quantity.startswith(r.quantity)), None)
+    spec = next((r for r in ROWS if is_row(r, study, row)), None)
     got = identify["consistency"]["at_selected"].get(spec.id) if spec is not None else None
-    if got is None:
-        return "<td>-</td>"
-    mark = {True: "yes", False: "no"}.get(got["agrees"], "-")
-    cls = {True: " class='yes'", False: " class='no'"}.get(got["agrees"], "")
-    return f"<td{cls}>{html.escape(got.get('text', ''))} ({mark})</td>"
+    return "<td>-</td>" if got is None else _row_cell(got)
+
+
+def _row_cell(got: Mapping) -> str:
+    """A verdict row at one setting of the identification study: its text and yes / no / -."""
+    agrees = got.get("agrees")
+    mark = {True: "yes", False: "no"}.get(agrees, "-")
+    cls = {True: " class='yes'", False: " class='no'"}.get(agrees, "")
+    return f"<td{cls}>{html.escape(str(got.get('text', '-')))} ({mark})</td>"
 
 
 def _identify_section(identify: Mapping | None, figure: Path | None) -> list[str]:
@@ -286,12 +289,7 @@ def _identify_section(identify: Mapping | None, figure: Path | None) -> list[str
     parts.append("<table id='identify-table'><tr><th>row</th><th>figure</th><th>spec default</th>"
                  f"<th>chosen: {html.escape(c['selected'])}</th></tr>")
     for r in ROWS:
-        cells = []
-        for key in ("at_default", "at_selected"):
-            got = c[key].get(r.id, {})
-            mark = {True: "yes", False: "no"}.get(got.get("agrees"), "-")
-            cls = {True: " class='yes'", False: " class='no'"}.get(got.get("agrees"), "")
-            cells.append(f"<td{cls}>{html.escape(str(got.get('text', '-')))} ({mark})</td>")
+        cells = [_row_cell(c[key].get(r.id, {})) for key in ("at_default", "at_selected")]
         star = " *" if r.id in identify["selection_rows"] else ""
         parts.append(f"<tr class='identify-row'><td>{html.escape(r.id)}{star}</td>"
                      f"<td>{html.escape(r.figure)}</td>{''.join(cells)}</tr>")
