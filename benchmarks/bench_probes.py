@@ -79,7 +79,15 @@ def measure_single_time() -> dict:
     from octoarm.stiffness.probe import ProbeSettings, measure_stiffness
 
     n = 4
-    params = tapered_arm(n, length_m=0.048, width_base_m=0.015, width_tip_m=0.012, gravity=0.0)
+    extra = {}
+    try:  # the static force the baseline had (its only one); the current default differs (issue 16)
+        from octoarm.model.options import StaticPressureLoad
+
+        extra["static_pressure_load"] = StaticPressureLoad.WITH_EXTERNAL
+    except ImportError:
+        pass
+    params = tapered_arm(n, length_m=0.048, width_base_m=0.015, width_tip_m=0.012, gravity=0.0,
+                         **extra)
     state = bent_state(
         params, BentPosture(straight_length_m=0.012, radius_m=0.02, bend_angle_deg=40.0)
     )
@@ -150,10 +158,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--numpy", action="store_true", help="also the one-at-a-time NumPy loop")
     args = ap.parse_args(argv)
-    from _baseline import reaching_config
+    from _baseline import reaching_config, setup_octoarm
     from octoarm.io.config import build_control, build_run, parse_config
     from octoarm.sim.simulate import simulate
     from octoarm.stiffness.probe import ProbeSettings
+
+    setup_octoarm()  # x64 (the configuration is checked in 64-bit floats) and every core
 
     print(f"machine: {machine()}; {load()}", flush=True)
     RESULTS.mkdir(exist_ok=True)

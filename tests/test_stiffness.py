@@ -279,3 +279,61 @@ def test_static_variants_fit_the_other_definition(small_arm):
     np.testing.assert_allclose(np.asarray(refit.K), np.asarray(direct.K), rtol=1e-10, atol=1e-8)
     with pytest.raises(ValueError, match="variant 2 does not exist"):
         stiffness_field(field.probes, variant=2)
+
+
+_SPLIT_SCRIPT = r"""
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+import octoarm
+octoarm.enable_x64()
+import octoarm.stiffness.probe as probe_mod
+from octoarm.batching import time_sharding
+from octoarm.model.params import tapered_arm
+from octoarm.model.posture import ArmState, BentPosture, bent_state
+from octoarm.stiffness.interface import OctopusArmModel
+from octoarm.stiffness.probe import ProbeSettings, probe
+
+params = tapered_arm(3, length_m=0.036, width_base_m=0.012, width_tip_m=0.008, gravity=0.0)
+state = bent_state(params, BentPosture(straight_length_m=0.012, radius_m=0.02,
+                                       bend_angle_deg=30.0))
+rng = np.random.default_rng(11)
+n_t = 3  # odd: the second chunk of 2 is padded
+pos = state.positions + 1e-4 * rng.standard_normal((n_t,) + state.positions.shape)
+pos = pos.at[:, 0].set(state.positions[0])
+vel = jnp.asarray(0.01 * rng.standard_normal(pos.shape)).at[:, 0].set(0.0)
+act = jnp.asarray(rng.uniform(0.2, 0.9, (n_t, 3 * 3 + 1)))
+model = OctopusArmModel(params)
+# 3 sites x 16 directions = 48 copies a time: chunk_size 48 gives one time a call, rounded up to
+# one time per device
+settings = ProbeSettings(chunk_size=48)
+split = probe(model, ArmState(pos, vel), act, np.arange(3), settings, progress=False)
+probe_mod._splits_times = lambda m: False
+whole = probe(model, ArmState(pos, vel), act, np.arange(3), settings, progress=False)
+print(json.dumps(dict(devices=len(jax.devices()), split=time_sharding() is not None,
+                      dx=np.asarray(split.dx).tolist(), dx_one=np.asarray(whole.dx).tolist(),
+                      dF=np.asarray(split.dF_static).tolist(),
+                      dF_one=np.asarray(whole.dF_static).tolist())))
+"""
+
+
+def test_probe_times_split_over_two_cpu_devices_equal_one_device():
+    """The arm's probe times split over two CPU devices (one per core, as the command line asks)
+    give the single-device numbers to rounding, each time its own (three distinct states)."""
+    import json
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
+    env["JAX_NUM_CPU_DEVICES"] = "2"
+    proc = subprocess.run([sys.executable, "-c", _SPLIT_SCRIPT], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2 and out["split"]
+    dx, dx_one = np.asarray(out["dx"]), np.asarray(out["dx_one"])
+    d_f, d_f_one = np.asarray(out["dF"]), np.asarray(out["dF_one"])
+    assert dx.shape == (3, 3, 16, 2)
+    # the three times differ from one another by far more than the tolerance
+    assert np.abs(dx[1] - dx[0]).max() > 1e-3 * np.abs(dx).max()
+    np.testing.assert_allclose(dx, dx_one, rtol=0, atol=1e-9 * np.abs(dx_one).max())
+    np.testing.assert_allclose(d_f, d_f_one, rtol=0, atol=1e-9 * np.abs(d_f_one).max())

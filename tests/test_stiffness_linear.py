@@ -84,7 +84,7 @@ def test_fast_path_split_over_devices_equals_generic_linearization(arm):
     from octoarm.stiffness.linear import _linear_one_time, time_sharding
 
     params, states, acts = arm
-    if len(jax.devices()) > 1:  # importing octoarm asks for one CPU device per core
+    if len(jax.devices()) > 1:  # the command line asks for one CPU device per core
         assert time_sharding().num_devices == len(jax.devices())
     rng = np.random.default_rng(5)
     n_t = 3

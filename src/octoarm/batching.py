@@ -72,3 +72,25 @@ def stack(items, what: str = "member"):
 def take(tree, index):
     """``tree`` with every leaf indexed by ``index`` along its leading axis."""
     return jax.tree_util.tree_map(lambda a: a[index], tree)
+
+
+def time_sharding():
+    """How a chunk of probe times is split over devices: every local CPU device, or ``None``.
+
+    ``None`` (one device, no split) unless JAX's default backend is the CPU
+    with more than one device. JAX has one CPU device unless asked for more:
+    the command line asks for one per core (:func:`octoarm.runtime.use_all_cpu_cores`,
+    which a library user may call too). Each device then runs its share of the
+    times on its own thread, which a single-device program cannot: its
+    batched operations run on one core. Used by the exact small-force limit
+    (:mod:`octoarm.stiffness.linear`) and the perturbation probes of the arm
+    (:func:`octoarm.stiffness.probe.probe_runs`).
+    """
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    if jax.default_backend() != "cpu":
+        return None
+    devices = jax.local_devices()
+    if len(devices) < 2:
+        return None
+    return NamedSharding(Mesh(np.array(devices), ("time",)), PartitionSpec("time"))

@@ -28,7 +28,6 @@ smooth in the applied force). Both are pure, ``jit``- and ``vmap``-able.
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Callable, Iterator
 
 import equinox as eqx
@@ -217,24 +216,27 @@ class InverseRosenbrockMatrix(RosenbrockMatrix):
         return cls(matrix.lu, matrix.a_q, matrix.alpha, lu_inverse(matrix.lu))
 
 
-def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None) -> RosenbrockMatrix:
+def rosenbrock_matrix(acc: AccelerationFn, t, y, h, jac_fn=None, *,
+                      lu_factor=jsl.lu_factor) -> RosenbrockMatrix:
     """Exact Jacobian of acc at (t, y), reduced and factorised for step h.
 
     ``jac_fn(t, q, v) -> (n, 2n)`` supplies d acc / d(q, v) (e.g. the arm's
     structured :func:`octoarm.model.jacobian.acceleration_jacobian`); by
-    default it is ``jax.jacfwd`` of ``acc``.
+    default it is ``jax.jacfwd`` of ``acc``. ``lu_factor``: see
+    :func:`rosenbrock_matrix_from_jacobian`.
     """
     n = y.shape[0] // 2
     if jac_fn is None:
         jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
     else:
         jac = jac_fn(t, y[:n], y[n:])
-    return rosenbrock_matrix_from_jacobian(jac, h)
+    return rosenbrock_matrix_from_jacobian(jac, h, lu_factor=lu_factor)
 
 
-@functools.cache
 def _blas_controller():
-    from threadpoolctl import ThreadpoolController  # the loaded BLAS libraries, found once
+    """The BLAS libraries loaded now (about 2 ms to find): a library loaded after an earlier call
+    (SciPy's second OpenBLAS, say) is limited too, which a controller built once would miss."""
+    from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()
 
@@ -524,6 +526,7 @@ def integrate_fixed_shared(
     n_steps: int,
     jac_fn=None,
     group: int = COPY_GROUP,
+    lu_factor=lu_factor_each,
 ) -> tuple[Float[Array, " n"], Float[Array, "B n"]]:
     """Autonomous fixed-step Rodas4 of a reference copy and B loaded copies sharing its Jacobian.
 
@@ -539,7 +542,11 @@ def integrate_fixed_shared(
     ``jac_fn`` is the reference's Jacobian (see :func:`rosenbrock_matrix`).
     The copies run ``vmap``-ed in groups of ``group`` (the last group padded
     with repeats of the last load), one group after another (see
-    :data:`COPY_GROUP`). Returns (reference final state, copies' final states).
+    :data:`COPY_GROUP`). The reference's matrix is factorised by ``lu_factor``
+    (default :func:`lu_factor_each`: one matrix per LAPACK call even when
+    several probe times are ``vmap``-ed, so that the times may be split over
+    CPU devices, see :func:`octoarm.stiffness.probe.probe_runs`). Returns
+    (reference final state, copies' final states).
     """
     acc_ref = acc_of_load(None)
     zero_dfdt = jnp.zeros_like(y0)
@@ -551,7 +558,8 @@ def integrate_fixed_shared(
 
     def body(carry, _):
         y_ref, ys = carry
-        matrix = InverseRosenbrockMatrix.of(rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn))
+        matrix = InverseRosenbrockMatrix.of(rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn,
+                                                              lu_factor=lu_factor))
         y_ref_new, _ = rodas4_stages(acc_ref, 0.0, y_ref, h, matrix, zero_dfdt)
 
         def copy(y, load):

@@ -67,9 +67,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
+from octoarm.batching import time_sharding
 from octoarm.runtime import require_x64
 from octoarm.model.jacobian import jacobian_from_linearization
 from octoarm.model.linearized import linearize_acceleration
@@ -214,23 +214,6 @@ def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sit
     return jax.vmap(lambda st, act: _arm_tangent_probe(model, st, act, sites, duration_s))(
         states, activations
     )
-
-
-def time_sharding() -> NamedSharding | None:
-    """How the arm's fast path splits a chunk's times over devices: every local CPU device.
-
-    ``None`` (one device, no split) unless JAX's default backend is the CPU
-    with more than one device. Importing octoarm asks JAX for one CPU device
-    per core (``jax_num_cpu_devices``, see :mod:`octoarm`); each device then
-    runs its share of the times on its own thread, which the single-device
-    program cannot: its batched matrix products run on one core.
-    """
-    if jax.default_backend() != "cpu":
-        return None
-    devices = jax.local_devices()
-    if len(devices) < 2:
-        return None
-    return NamedSharding(Mesh(np.array(devices), ("time",)), PartitionSpec("time"))
 
 
 def _take(tree, index):

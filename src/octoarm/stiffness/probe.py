@@ -28,13 +28,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import stack, take
+from octoarm.batching import stack, take, time_sharding
 from octoarm.progress import ProgressBar
 from octoarm.runtime import require_x64
 from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
 from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
-from octoarm.stiffness.interface import ProbeableModel
+from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 
 DEFAULT_FORCE_N = 0.01  # the paper's baseline F_ext (Section III, VI)
 DEFAULT_INTERVAL_S = 0.002  # the probe interval dt_probe; see ProbeSettings
@@ -239,6 +239,18 @@ def check_probe_inputs(states, activations) -> int:
     return int(n_t)
 
 
+def _splits_times(model: ProbeableModel) -> bool:
+    """Whether a chunk of probe times may be split over CPU devices (:func:`time_sharding`).
+
+    Only the arm's shared-Jacobian path is known to be safe: its one LU per
+    step and time is factorised one matrix per LAPACK call
+    (:func:`octoarm.sim.integrators.lu_factor_each`), while jaxlib's batched
+    LU deadlocks when two devices call it at once. Other models run on one
+    device.
+    """
+    return isinstance(model, OctopusArmModel) and model.shared_jacobian
+
+
 def probe_runs(
     model: ProbeableModel,
     states,
@@ -263,14 +275,21 @@ def probe_runs(
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
     t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
+    sharding = time_sharding() if _splits_times(model) else None
+    if sharding is not None:  # one share of every chunk per device (a multiple of the devices)
+        t_chunk = -(-t_chunk // sharding.num_devices) * sharding.num_devices
+
+    def place(tree):
+        return tree if sharding is None else jax.device_put(tree, sharding)
+
     outs = []
     with (ProgressBar(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
           one_lapack_thread()):
         for start in range(0, n_t, t_chunk):
             idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
             res = _probe_times(
-                model, _take(states, jnp.asarray(idx)), _take(activations, jnp.asarray(idx)),
-                sites_j, forces, dur,
+                model, place(_take(states, jnp.asarray(idx))),
+                place(_take(activations, jnp.asarray(idx))), sites_j, forces, dur,
             )
             m = min(t_chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
