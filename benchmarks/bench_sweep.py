@@ -14,7 +14,12 @@ combined dataset written; no figures). Modes, all in this one run:
 1. serial: ``octoarm sweep --serial`` (every point in this process, one after another);
 2. cluster: a ``distributed.LocalCluster`` of 2 worker processes, one point per task;
 3. batch: one ``vmap``-ed batch of 16 points in this process (``--batch 16``);
-4. cluster + batch: 2 batches of 8 on the 2 workers (``--batch 8``).
+4. cluster + batch: 2 batches of 8 on the 2 workers (``--batch 8``);
+5. cluster, 1 XLA thread: mode 2 with each worker's XLA capped at one CPU thread.
+
+Each mode's timed sweep runs ``--rounds`` times (default 3) after its warm-up, and the median
+round is reported (the first round after a warm-up on the cluster ran 5-20 % slower than the
+next on the quiet machine).
 
 Prints the machine, the load average before and after each mode, and a
 Markdown table of points per minute and the ratio to serial; checks that
@@ -66,24 +71,42 @@ def load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def timed(label, sweep, warm, folder: Path, executor=None, batch_size=None):
-    """Warm up on ``warm``, then time ``sweep``; returns the row."""
+def timed(label, sweep, warm, folder: Path, executor=None, batch_size=None, rounds=3):
+    """Warm up on ``warm``, then time ``sweep`` ``rounds`` times (each into a fresh folder, every
+    point computed); the row holds the median round. Returns the row and the last dataset."""
     load_before = load()
     t0 = time.perf_counter()
     run_sweep(warm, folder / f"{label}-warm", executor, progress=False, figures=False,
               batch_size=batch_size)
     warm_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    result = run_sweep(sweep, folder / label, executor, progress=False, figures=False,
-                       batch_size=batch_size)
-    wall = time.perf_counter() - t0
-    assert result.summary["computed"] == len(sweep.points), result.summary
+    walls = []
+    for k in range(rounds):
+        t0 = time.perf_counter()
+        result = run_sweep(sweep, folder / f"{label}-{k}", executor, progress=False,
+                           figures=False, batch_size=batch_size)
+        walls.append(time.perf_counter() - t0)
+        assert result.summary["computed"] == len(sweep.points), result.summary
+    wall = float(np.median(walls))
     row = {"mode": label, "points": len(sweep.points), "wall_s": wall,
-           "points_per_minute": 60.0 * len(sweep.points) / wall, "warm_up_s": warm_s,
-           "load_before": load_before, "load_after": load()}
-    print(f"{label}: {wall:.1f} s ({row['points_per_minute']:.1f} points/min), warm-up "
-          f"{warm_s:.1f} s; load {row['load_before']} -> {row['load_after']}", flush=True)
+           "round_walls_s": walls, "points_per_minute": 60.0 * len(sweep.points) / wall,
+           "warm_up_s": warm_s, "load_before": load_before, "load_after": load()}
+    print(f"{label}: {wall:.1f} s median of {rounds} ({', '.join(f'{w:.1f}' for w in walls)}; "
+          f"{row['points_per_minute']:.1f} points/min), warm-up {warm_s:.1f} s; load "
+          f"{row['load_before']} -> {row['load_after']}", flush=True)
     return row, result.dataset_path
+
+
+def one_thread_client(cache: Path):
+    """A 2-worker LocalCluster whose workers cap XLA at one CPU thread (``single_thread``)."""
+    from distributed import Client, LocalCluster
+
+    from octoarm.sweeps.cluster import OctoarmWorkerSetup
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    client = Client(cluster)
+    client.register_plugin(OctoarmWorkerSetup(str(cache), single_thread=True))
+    return client
 
 
 def main():
@@ -92,6 +115,8 @@ def main():
     parser.add_argument("--duration", type=float, default=0.2, help="reach duration, s")
     parser.add_argument("--no-cluster-batch", action="store_true",
                         help="skip mode 4 (2 batches of 8 on the cluster)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="timed sweeps per mode after its warm-up; the median is reported")
     args = parser.parse_args()
     print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores; load average {load()}", flush=True)
@@ -106,9 +131,10 @@ def main():
     octoarm.enable_compile_cache(cache)
     rows, paths = [], {}
     try:
-        row, paths["serial"] = timed("serial", sweep, warm, folder)
+        n = args.rounds
+        row, paths["serial"] = timed("serial", sweep, warm, folder, rounds=n)
         rows.append(row)
-        row, paths["batch"] = timed("batch", sweep, warm, folder, batch_size=16)
+        row, paths["batch"] = timed("batch", sweep, warm, folder, batch_size=16, rounds=n)
         rows.append(row)
         from octoarm.sweeps.cluster import close, local_client
 
@@ -117,13 +143,23 @@ def main():
         start_s = time.perf_counter() - t0
         try:
             executor = client.get_executor()
-            row, paths["cluster"] = timed("cluster", sweep, warm, folder, executor)
+            row, paths["cluster"] = timed("cluster", sweep, warm, folder, executor, rounds=n)
             row["cluster_start_s"] = start_s
             rows.append(row)
             if not args.no_cluster_batch:
                 row, paths["cluster+batch"] = timed("cluster+batch", sweep, warm, folder,
-                                                    executor, batch_size=8)
+                                                    executor, batch_size=8, rounds=n)
                 rows.append(row)
+        finally:
+            close(client)
+        # 5. the cluster with XLA capped at one thread per worker (OctoarmWorkerSetup's
+        # single_thread): no idle pool threads spinning against the other worker, at the price
+        # of another rounding of K than the serial sweep's (cluster.py's docstring)
+        client = one_thread_client(cache)
+        try:
+            row, paths["cluster, 1 XLA thread"] = timed(
+                "cluster, 1 XLA thread", sweep, warm, folder, client.get_executor(), rounds=n)
+            rows.append(row)
         finally:
             close(client)
         ref = xr.open_dataset(paths["serial"], engine="h5netcdf").load()
