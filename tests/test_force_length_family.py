@@ -109,15 +109,34 @@ def tiny_runs():
     return runs
 
 
+#: The two runs are two compiled programs (the curves are other classes), whose fusions LLVM
+#: may round differently on another CPU: bit for bit on the machine the family was written on,
+#: up to 4e-14 of each quantity's scale on an AMD EPYC with AVX-512 (2026-12-25). The curves
+#: and the compiled tension, compared with ``==`` above, are where "the same arithmetic" lives.
+RUN_ROUNDING = 1e-12
+
+
 def test_tiny_arm_run_with_the_default_family_is_the_placeholder_run(tiny_runs):
+    """The same steps and the same run to rounding (:data:`RUN_ROUNDING` of each quantity's
+    scale: the largest force for every force, 1 for the dimensionless area error)."""
     (_, params_p, traj_p), (cfg_f, params_f, traj_f) = tiny_runs
     assert isinstance(params_p.muscle_law.curves, PlaceholderCurves)
     assert isinstance(params_f.muscle_law.curves, PlaceholderFamilyCurves)
-    leaves_p = jax.tree_util.tree_leaves(eqx.filter(traj_p, eqx.is_array))
+    paths = jax.tree_util.tree_flatten_with_path(eqx.filter(traj_p, eqx.is_array))[0]
     leaves_f = jax.tree_util.tree_leaves(eqx.filter(traj_f, eqx.is_array))
-    assert len(leaves_p) == len(leaves_f) > 10
-    for i, (a, b) in enumerate(zip(leaves_p, leaves_f)):
-        assert np.array_equal(np.asarray(a), np.asarray(b)), i
+    assert len(paths) == len(leaves_f) > 10
+    names = [jax.tree_util.keystr(path) for path, _ in paths]
+    force_scale = max(float(np.abs(np.asarray(a)).max())
+                      for name, (_, a) in zip(names, paths) if name.startswith(".forces"))
+    for name, (_, a), b in zip(names, paths, leaves_f):
+        a, b = np.asarray(a), np.asarray(b)
+        if name.startswith(".forces"):
+            scale = force_scale
+        elif name == ".area_relative_error":
+            scale = 1.0
+        else:
+            scale = float(np.abs(a).max()) or 1.0
+        np.testing.assert_allclose(b, a, rtol=0, atol=RUN_ROUNDING * scale, err_msg=name)
     assert traj_p.n_accepted_steps == traj_f.n_accepted_steps > 0
     assert traj_p.n_rejected_steps == traj_f.n_rejected_steps
     # the record: both runs used the placeholder; the family's keys are in the stored config
