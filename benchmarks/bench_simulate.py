@@ -12,6 +12,8 @@ Targets (each measured in a fresh process, for the current code and for the base
    against the baseline's trajectory;
 2. batched simulation, N = 20, 340 copies of the reach from rest for 10 ms: simulated
    arm-seconds per wall-second, with the relative position error against Radau (rtol 1e-10);
+   the current code splits the copies over the CPU devices (``advance_batch_split``, the path of
+   ``simulate_batch``), the baseline ``vmap``-s them on one;
 3. the N = 40 row that caught the slowdown of issue 19: one copy, 5 ms of the reach, steps
    per second with one BLAS thread (as ``simulate`` runs) and with OpenBLAS's default threads,
    against N = 20 in the same process (the cost per step should grow about as the LU, ~6x,
@@ -52,17 +54,42 @@ def _one_blas_thread():
     return getattr(integrators, "one_lapack_thread", contextlib.nullcontext)()
 
 
+def _split_devices(batch) -> int:
+    """CPU devices the current code splits a batch over (1: the baseline, or no split)."""
+    try:
+        from octoarm.batching import time_sharding
+        from octoarm.sim.simulate import advance_batch_split  # noqa: F401
+    except ImportError:
+        return 1
+    sharding = time_sharding()
+    n = 1 if sharding is None else sharding.num_devices
+    return n if n > 1 and batch % n == 0 else 1
+
+
 def _octoarm_batch(params, schedule, y0, horizon, batch, control):
     from octoarm.sim.simulate import advance
 
     ys = jnp.tile(y0, (batch, 1))
     targets = jnp.asarray([horizon])
 
-    @eqx.filter_jit
-    def run(ys):
-        return jax.vmap(
-            lambda y: advance(params, schedule, None, 0.0, y, targets, control.h_initial, control)
-        )(ys)
+    if _split_devices(batch) > 1:  # the library's batched path: the copies split over devices
+        from octoarm.batching import stack
+        from octoarm.sim.simulate import advance_batch_split
+
+        p_b, s_b, c_b = (stack([x] * batch) for x in (params, schedule, control))
+        t0_b = jnp.zeros(batch)
+        targets_b = jnp.tile(targets, (batch, 1))
+        h0_b = jnp.full(batch, control.h_initial)
+
+        def run(ys):
+            return advance_batch_split(p_b, s_b, None, t0_b, ys, targets_b, h0_b, c_b)
+    else:
+        @eqx.filter_jit
+        def run(ys):
+            return jax.vmap(
+                lambda y: advance(params, schedule, None, 0.0, y, targets, control.h_initial,
+                                  control)
+            )(ys)
 
     with _one_blas_thread():
         t0 = time.perf_counter()
@@ -167,6 +194,7 @@ def measure_batch(n_segments: int, batch: int, horizon: float) -> dict:
         compile_s=compile_s,
         steps=steps,
         arm_s_per_wall_s=batch * horizon / wall,
+        devices=_split_devices(batch),
         steps_per_s=steps / wall,
         y_end=out[0].tolist(),
     )
@@ -251,7 +279,8 @@ def targets(quick: bool) -> dict:
         )
         rows["baseline" if baseline else "current"] = r
         print(
-            f"batched N=20 x {batch} ({r['code']}): {r['arm_s_per_wall_s']:.3f} arm-s/wall-s "
+            f"batched N=20 x {batch} ({r['code']}, split over {r.get('devices', 1)} "
+            f"device(s)): {r['arm_s_per_wall_s']:.3f} arm-s/wall-s "
             f"({r['wall_s']:.2f} s for {horizon} s, compile {r['compile_s']:.1f} s), rel. position "
             f"error vs Radau {r['relative_position_error_vs_radau']:.1e}, {r['load_before']}",
             flush=True,

@@ -21,6 +21,10 @@ Each mode's timed sweep runs ``--rounds`` times (default 3) after its warm-up, a
 round is reported (the first round after a warm-up on the cluster ran 5-20 % slower than the
 next on the quiet machine).
 
+This process is set up as ``octoarm sweep`` sets up its own: 64-bit floats and one CPU device
+per core, over which the serial and batched modes split their probe times, batched runs and
+probe pairs (the cluster's workers have one device each).
+
 Prints the machine, the load average before and after each mode, and a
 Markdown table of points per minute and the ratio to serial; checks that
 every mode's combined dataset equals the serial one (largest relative
@@ -45,6 +49,7 @@ import xarray as xr
 import octoarm
 
 octoarm.enable_x64()
+octoarm.use_all_cpu_cores()  # this process as the command line sets it up: a CPU device per core
 from octoarm.sweeps.engine import run_sweep
 from octoarm.sweeps.spec import parse_sweep
 

@@ -109,3 +109,68 @@ def test_a_batch_of_probe_maps_equals_each_map_alone(runs):
     assert worst < 1e-9, worst
     Ks = [np.asarray(f.K)[-1, -1] for f in batch]
     assert np.max(np.abs(Ks[0] - Ks[2])) > 1e-3 * np.max(np.abs(Ks[0]))  # the members differ
+
+
+_SPLIT_SCRIPT = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import numpy as np, jax
+import octoarm
+octoarm.enable_x64()
+import octoarm.sim.simulate as sim
+import octoarm.stiffness.probe as probe_mod
+from test_batch import MEMBERS, _config
+from octoarm.io.config import build_control, build_probe, build_run
+from octoarm.model.posture import ArmState
+from octoarm.stiffness.interface import OctopusArmModel
+
+cfgs = [_config(v) for v in MEMBERS]  # 3 runs: padded to 4 for 2 devices
+built = [build_run(c) for c in cfgs]
+controls = [build_control(c, b[0]) for c, b in zip(cfgs, built)]
+args = ([b[0] for b in built], [b[1] for b in built], [b[2] for b in built], built[0][3])
+calls = []
+split_step = sim.advance_batch_split
+sim.advance_batch_split = lambda *a: calls.append(1) or split_step(*a)
+out = {}
+for label in ("split", "one"):
+    if label == "one":  # the same calls on one device
+        sim.time_sharding = probe_mod.time_sharding = lambda: None
+    trajs = sim.simulate_batch(*args, controls=controls, progress=False)
+    idx = np.array([0, 2, 5])
+    models = [OctopusArmModel(b[0], probe_steps=c.probe.steps, force_split=c.probe.force_split)
+              for b, c in zip(built, cfgs)]
+    fields = probe_mod.measure_stiffness_batch(
+        models, [ArmState(t.positions[idx], t.velocities[idx]) for t in trajs],
+        [t.activations[idx] for t in trajs], np.arange(3), build_probe(cfgs[0]), progress=False)
+    out[label] = dict(pos=[np.asarray(t.positions).tolist() for t in trajs],
+                      steps=[[t.n_accepted_steps, t.n_rejected_steps] for t in trajs],
+                      dx=[np.asarray(f.probes.dx).tolist() for f in fields])
+print(json.dumps(dict(devices=len(jax.devices()), split_calls=len(calls), **out)))
+"""
+
+
+def test_a_batch_split_over_two_cpu_devices_equals_it_on_one():
+    """simulate_batch and measure_stiffness_batch with their runs split over two CPU devices (one
+    per core, as the command line asks; 3 runs padded to 4) give the one-device batch's steps
+    and numbers to rounding."""
+    import json
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
+    env["JAX_NUM_CPU_DEVICES"] = "2"
+    here = str(pathlib.Path(__file__).resolve().parent)
+    proc = subprocess.run([sys.executable, "-c", _SPLIT_SCRIPT, here], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2 and out["split_calls"] > 0
+    split, one = out["split"], out["one"]
+    assert split["steps"] == one["steps"]
+    pos, pos_one = np.asarray(split["pos"]), np.asarray(one["pos"])
+    np.testing.assert_allclose(pos, pos_one, rtol=0, atol=1e-12 * np.abs(pos_one).max())
+    assert np.abs(pos_one[0, -1] - pos_one[1, -1]).max() > 1e-4  # the runs differ
+    dx, dx_one = np.asarray(split["dx"]), np.asarray(one["dx"])
+    np.testing.assert_allclose(dx, dx_one, rtol=0, atol=1e-9 * np.abs(dx_one).max())

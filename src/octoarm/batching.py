@@ -75,7 +75,7 @@ def take(tree, index):
 
 
 def time_sharding():
-    """How a chunk of probe times is split over devices: every local CPU device, or ``None``.
+    """How a batch (probe times, probe pairs, runs) is split over devices: every CPU device, or ``None``.
 
     ``None`` (one device, no split) unless JAX's default backend is the CPU
     with more than one device. JAX has one CPU device unless asked for more:
@@ -83,8 +83,9 @@ def time_sharding():
     which a library user may call too). Each device then runs its share of the
     times on its own thread, which a single-device program cannot: its
     batched operations run on one core. Used by the exact small-force limit
-    (:mod:`octoarm.stiffness.linear`) and the perturbation probes of the arm
-    (:func:`octoarm.stiffness.probe.probe_runs`).
+    (:mod:`octoarm.stiffness.linear`), the perturbation probes of the arm
+    (:func:`octoarm.stiffness.probe.probe_runs`, ``measure_stiffness_batch``) and
+    :func:`octoarm.sim.simulate.simulate_batch`.
     """
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 

@@ -284,6 +284,37 @@ def _lu_factor_each_vmap(axis_size, in_batched, a):
     return jax.lax.map(lu_factor_each, a), (True, True)
 
 
+@jax.custom_batching.custom_vmap
+def lu_solve_each(lu, b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """``jax.scipy.linalg.lu_solve`` of one system per LAPACK call, also under ``vmap``.
+
+    The triangular solves are a batched LAPACK kernel (``trsm``) like the LU,
+    so a program split over CPU devices solves its systems one per call (a
+    sequential ``lax.map`` under ``vmap``, the same numbers), as
+    :func:`lu_factor_each` factorises them.
+    """
+    return jsl.lu_solve(lu, b)
+
+
+@lu_solve_each.def_vmap
+def _lu_solve_each_vmap(axis_size, in_batched, lu, b):
+    (lu_batched, piv_batched), b_batched = in_batched
+    if not (lu_batched or piv_batched or b_batched):
+        return jsl.lu_solve(lu, b), False
+    factors, pivots = lu
+    factors = factors if lu_batched else jnp.broadcast_to(factors, (axis_size,) + factors.shape)
+    pivots = pivots if piv_batched else jnp.broadcast_to(pivots, (axis_size,) + pivots.shape)
+    b = b if b_batched else jnp.broadcast_to(b, (axis_size,) + b.shape)
+    return jax.lax.map(lambda a: lu_solve_each((a[0], a[1]), a[2]), (factors, pivots, b)), True
+
+
+class EachRosenbrockMatrix(RosenbrockMatrix):
+    """A :class:`RosenbrockMatrix` solved one system per LAPACK call (:func:`lu_solve_each`)."""
+
+    def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
+        return lu_solve_each(self.lu, b)
+
+
 def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h, *,
                                     lu_factor=jsl.lu_factor) -> RosenbrockMatrix:
     """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s).
@@ -323,6 +354,7 @@ def rodas4_step(
     h: Array,
     autonomous: bool = False,
     jac_fn=None,
+    per_matrix: bool = False,
 ) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
     """One Rodas4 step of size ``h`` (s) for y = (q, v), y' = (v, acc(t, q, v)).
 
@@ -333,10 +365,16 @@ def rodas4_step(
     k_q = (r_q + k_v)/alpha with alpha = 1/(h gamma): one n x n LU per step.
     The six stages run in a ``fori_loop`` so the vector field is traced once
     (short compile times). ``autonomous=True`` skips the df/dt term (e.g. an
-    activation held constant during a probe).
+    activation held constant during a probe). ``per_matrix=True`` factorises and solves one
+    matrix per LAPACK call under ``vmap`` (:func:`lu_factor_each`, :func:`lu_solve_each`; the
+    same numbers), for programs split over CPU devices.
     """
     n = y.shape[0] // 2
-    matrix = rosenbrock_matrix(acc, t, y, h, jac_fn)
+    if per_matrix:
+        m = rosenbrock_matrix(acc, t, y, h, jac_fn, lu_factor=lu_factor_each)
+        matrix = EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
+    else:
+        matrix = rosenbrock_matrix(acc, t, y, h, jac_fn)
     if autonomous:
         dfdt = jnp.zeros_like(y)
     else:
@@ -422,12 +460,14 @@ def integrate_adaptive(
     h0: Array,
     ctrl: StepControl,
     jac_fn=None,
+    per_matrix: bool = False,
 ) -> tuple[Float[Array, "n_targets n"], Array, IntegrationStats]:
     """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
 
     Returns the states at the targets, the step size to continue with, and
     :class:`IntegrationStats`. After a failure the state is frozen at the
-    last good step (never non-finite) and ``stats.status`` says why.
+    last good step (never non-finite) and ``stats.status`` says why. ``per_matrix``: see
+    :func:`rodas4_step`.
     """
 
     def to_target(carry, t1):
@@ -438,7 +478,7 @@ def integrate_adaptive(
         def body(c):
             t, y, h, n_acc, n_rej, status, worst, rej, e_prev = c
             h_try = jnp.minimum(h, t1 - t)
-            y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn)
+            y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn, per_matrix=per_matrix)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)

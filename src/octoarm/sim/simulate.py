@@ -17,6 +17,7 @@ non-finite is ever returned.
 
 from __future__ import annotations
 
+import functools
 import time as _time
 from collections.abc import Sequence
 
@@ -28,7 +29,7 @@ from jaxtyping import Array, Float
 
 from octoarm.progress import ProgressBar
 from octoarm.runtime import require_x64
-from octoarm.batching import apply_in_chunks, stack, take
+from octoarm.batching import apply_in_chunks, stack, take, time_sharding
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
 from octoarm.model.jacobian import acceleration_jacobian
@@ -86,10 +87,11 @@ def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepCont
     return StepControl(rtol=rtol, atol=atol, **kwargs)
 
 
-def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl):
+def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl,
+             per_matrix: bool = False):
     acc = arm_acceleration_fn(params, schedule, external)
     jac = arm_jacobian_fn(params, schedule, external)
-    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac)
+    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac, per_matrix=per_matrix)
 
 
 #: Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive).
@@ -106,6 +108,35 @@ def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
     lane computes and discards) until the slowest one reaches its target.
     """
     return jax.vmap(_advance, in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
+        params, schedule, external, t0, y0, targets, h0, control)
+
+
+@eqx.filter_jit
+def advance_batch_split(params: ArmParams, schedule, external, t0, y0, targets, h0,
+                        control: StepControl):
+    """:func:`advance_batch` with the B runs split over the CPU devices, B a multiple of their
+    number (:func:`octoarm.batching.time_sharding`).
+
+    Each device steps its share of the runs in its own ``vmap``-ed while loop (``shard_map``,
+    no exchange between the devices), one device per core. Its factorisations and solves go one
+    matrix per LAPACK call (``per_matrix``): jaxlib's batched LAPACK kernels deadlock when two
+    devices call them at once (:func:`octoarm.sim.integrators.lu_factor_each`). Same numbers as
+    :func:`advance_batch` to rounding (3e-15 m after 10 ms of 340 reaches).
+    """
+    from jax.sharding import PartitionSpec
+
+    mesh = time_sharding().mesh
+    runs = PartitionSpec(mesh.axis_names[0])
+
+    def local(params, schedule, external, t0, y0, targets, h0, control):
+        return jax.vmap(functools.partial(_advance, per_matrix=True),
+                        in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
+            params, schedule, external, t0, y0, targets, h0, control)
+
+    # check_vma off: the loop carries start replicated (zeros) and become per-device
+    return jax.shard_map(local, mesh=mesh,
+                         in_specs=(runs, runs, PartitionSpec(), runs, runs, runs, runs, runs),
+                         out_specs=runs, check_vma=False)(
         params, schedule, external, t0, y0, targets, h0, control)
 
 
@@ -325,7 +356,9 @@ def simulate_batch(
     Each run takes its own adaptive steps; the batch advances in lockstep
     (one compiled call per chunk of output times for all B runs), so its
     cost is about that of its slowest run, with the loop and dispatch
-    overheads shared. Each run's trajectory equals :func:`simulate`'s to
+    overheads shared. With several CPU devices (``octoarm.use_all_cpu_cores()``,
+    as the command line does) the runs are split over them, one share per
+    core (:func:`advance_batch_split`; 1.4x on 2 cores for 340 reaches). Each run's trajectory equals :func:`simulate`'s to
     rounding (the batched kernel rounds differently; see
     ``tests/test_batch.py``). A run that fails is dropped from the rest of
     the batch (its lane then repeats a healthy run); with
@@ -377,7 +410,20 @@ def simulate_batch(
     n_rej = np.zeros(n, dtype=np.int64)
     failures: dict[int, SimulationUnstable] = {}
     lanes = np.arange(n)
-    run_p, run_s, run_c = p_b, s_b, c_b
+    # split over the CPU devices when there are several and at least one run for each; the
+    # lanes are padded to a multiple of the devices with repeats of the last
+    sharding = time_sharding() if n > 1 else None
+    n_dev = 1 if sharding is None else sharding.num_devices
+    n_dev = n_dev if n >= n_dev else 1
+    step = advance_batch_split if n_dev > 1 else advance_batch
+    pad = (-n) % n_dev
+
+    def padded_lanes(lanes):
+        return np.concatenate([lanes, np.full(pad, lanes[-1])])
+
+    sel = padded_lanes(lanes)
+    run_p, run_s, run_c = (p_b, s_b, c_b) if pad == 0 else (
+        take(tree, jnp.asarray(sel)) for tree in (p_b, s_b, c_b))
     bar = _bar(float(times_all[0, -1] - times_all[0, 0]), progress)
     try:
         with one_lapack_thread():
@@ -386,11 +432,13 @@ def simulate_batch(
                 m = block.shape[1]
                 padded = np.concatenate([block, np.repeat(block[:, -1:], chunk - m, axis=1)],
                                         axis=1)
-                out, h_new, stats = advance_batch(
-                    run_p, run_s, external, jnp.asarray(t[lanes]), jnp.asarray(y[lanes]),
-                    jnp.asarray(padded[lanes]), jnp.asarray(h[lanes]), run_c)
+                out, h_new, stats = step(
+                    run_p, run_s, external, jnp.asarray(t[sel]), jnp.asarray(y[sel]),
+                    jnp.asarray(padded[sel]), jnp.asarray(h[sel]), run_c)
+                stats = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], stats)
+                h_new = np.asarray(h_new)[:n]
                 status = np.asarray(stats.status)
-                out = np.asarray(out)[:, :m]
+                out = np.asarray(out)[:n, :m]
                 alive = np.array([b not in failures for b in range(n)])
                 for b in np.flatnonzero(alive & (status != STATUS_OK)):
                     failures[int(b)] = _failure(int(status[b]), float(stats.fail_time[b]),
@@ -408,7 +456,8 @@ def simulate_batch(
                 bar.update(float(block[0, -1] - times_all[0, 0]) - bar.n)
                 if not alive.all():  # failed lanes repeat the first healthy run from now on
                     lanes = np.where(alive, np.arange(n), np.flatnonzero(alive)[0])
-                    run_p, run_s, run_c = (take(tree, jnp.asarray(lanes))
+                    sel = padded_lanes(lanes)
+                    run_p, run_s, run_c = (take(tree, jnp.asarray(sel))
                                            for tree in (p_b, s_b, c_b))
     finally:
         bar.close()

@@ -424,6 +424,13 @@ def measure_stiffness_batch(
     n_pairs = n * n_t
     p_chunk = max(1, settings.chunk_size // per_pair)
     p_chunk = min(p_chunk, 1 << max(n_pairs - 1, 0).bit_length())
+    sharding = time_sharding() if _splits_times(models[0]) else None
+    if sharding is not None:  # the pairs of a call split over the CPU devices, as in probe_runs
+        p_chunk = -(-p_chunk // sharding.num_devices) * sharding.num_devices
+
+    def place(tree):
+        return tree if sharding is None else jax.device_put(tree, sharding)
+
     outs = []
     with (ProgressBar(total=n_pairs * per_pair, unit="probe", delay=3.0, disable=not progress) as bar,
           one_lapack_thread()):
@@ -431,9 +438,9 @@ def measure_stiffness_batch(
             idx = np.arange(start, start + p_chunk).clip(max=n_pairs - 1)
             member, time = idx // n_t, idx % n_t
             res = _probe_pairs(
-                take(models_b, member),
-                jax.tree_util.tree_map(lambda a: a[member, time], states_b),
-                jax.tree_util.tree_map(lambda a: a[member, time], acts_b),
+                place(take(models_b, member)),
+                place(jax.tree_util.tree_map(lambda a: a[member, time], states_b)),
+                place(jax.tree_util.tree_map(lambda a: a[member, time], acts_b)),
                 sites_j, forces, dur,
             )
             m = min(p_chunk, n_pairs - start)
