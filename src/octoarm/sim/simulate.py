@@ -133,7 +133,7 @@ def advance_batch_split(params: ArmParams, schedule, external, t0, y0, targets, 
                         in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
             params, schedule, external, t0, y0, targets, h0, control)
 
-    # check_vma off: the loop carries start replicated (zeros) and become per-device
+    # check_vma off: the loops' carries start replicated (zeros) and become per-device
     return jax.shard_map(local, mesh=mesh,
                          in_specs=(runs, runs, PartitionSpec(), runs, runs, runs, runs, runs),
                          out_specs=runs, check_vma=False)(
@@ -358,7 +358,8 @@ def simulate_batch(
     cost is about that of its slowest run, with the loop and dispatch
     overheads shared. With several CPU devices (``octoarm.use_all_cpu_cores()``,
     as the command line does) the runs are split over them, one share per
-    core (:func:`advance_batch_split`; 1.4x on 2 cores for 340 reaches). Each run's trajectory equals :func:`simulate`'s to
+    core (:func:`advance_batch_split`; 1.4x on 2 cores for 340 reaches).
+    Each run's trajectory equals :func:`simulate`'s to
     rounding (the batched kernel rounds differently; see
     ``tests/test_batch.py``). A run that fails is dropped from the rest of
     the batch (its lane then repeats a healthy run); with
