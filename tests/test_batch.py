@@ -112,8 +112,7 @@ def test_a_batch_of_probe_maps_equals_each_map_alone(runs):
 
 
 _SPLIT_SCRIPT = r"""
-import json, sys
-sys.path.insert(0, sys.argv[1])
+import json
 import numpy as np, jax
 import octoarm
 octoarm.enable_x64()
@@ -153,19 +152,9 @@ def test_a_batch_split_over_two_cpu_devices_equals_it_on_one():
     """simulate_batch and measure_stiffness_batch with their runs split over two CPU devices (one
     per core, as the command line asks; 3 runs padded to 4) give the one-device batch's steps
     and numbers to rounding."""
-    import json
-    import os
-    import pathlib
-    import subprocess
-    import sys
+    from two_devices import run_on_two_cpu_devices
 
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
-    env["JAX_NUM_CPU_DEVICES"] = "2"
-    here = str(pathlib.Path(__file__).resolve().parent)
-    proc = subprocess.run([sys.executable, "-c", _SPLIT_SCRIPT, here], env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = run_on_two_cpu_devices(_SPLIT_SCRIPT)
     assert out["devices"] == 2 and out["split_calls"] > 0
     split, one = out["split"], out["one"]
     assert split["steps"] == one["steps"]

@@ -319,16 +319,9 @@ print(json.dumps(dict(devices=len(jax.devices()), split=time_sharding() is not N
 def test_probe_times_split_over_two_cpu_devices_equal_one_device():
     """The arm's probe times split over two CPU devices (one per core, as the command line asks)
     give the single-device numbers to rounding, each time its own (three distinct states)."""
-    import json
-    import os
-    import subprocess
+    from two_devices import run_on_two_cpu_devices
 
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
-    env["JAX_NUM_CPU_DEVICES"] = "2"
-    proc = subprocess.run([sys.executable, "-c", _SPLIT_SCRIPT], env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = run_on_two_cpu_devices(_SPLIT_SCRIPT)
     assert out["devices"] == 2 and out["split"]
     dx, dx_one = np.asarray(out["dx"]), np.asarray(out["dx_one"])
     d_f, d_f_one = np.asarray(out["dF"]), np.asarray(out["dF_one"])

@@ -411,20 +411,17 @@ def simulate_batch(
     n_rej = np.zeros(n, dtype=np.int64)
     failures: dict[int, SimulationUnstable] = {}
     lanes = np.arange(n)
-    # split over the CPU devices when there are several and at least one run for each; the
-    # lanes are padded to a multiple of the devices with repeats of the last
-    sharding = time_sharding() if n > 1 else None
-    n_dev = 1 if sharding is None else sharding.num_devices
-    n_dev = n_dev if n >= n_dev else 1
+    # split over the CPU devices when there are several and at least one run for each
+    sharding = time_sharding()
+    n_dev = sharding.num_devices if sharding is not None and n >= sharding.num_devices else 1
     step = advance_batch_split if n_dev > 1 else advance_batch
-    pad = (-n) % n_dev
 
-    def padded_lanes(lanes):
-        return np.concatenate([lanes, np.full(pad, lanes[-1])])
+    def select(lanes):
+        """The lanes padded to a multiple of the devices (repeats of the last), and their runs."""
+        sel = np.concatenate([lanes, np.full((-n) % n_dev, lanes[-1])])
+        return sel, [take(tree, jnp.asarray(sel)) for tree in (p_b, s_b, c_b)]
 
-    sel = padded_lanes(lanes)
-    run_p, run_s, run_c = (p_b, s_b, c_b) if pad == 0 else (
-        take(tree, jnp.asarray(sel)) for tree in (p_b, s_b, c_b))
+    sel, (run_p, run_s, run_c) = select(lanes)
     bar = _bar(float(times_all[0, -1] - times_all[0, 0]), progress)
     try:
         with one_lapack_thread():
@@ -457,9 +454,7 @@ def simulate_batch(
                 bar.update(float(block[0, -1] - times_all[0, 0]) - bar.n)
                 if not alive.all():  # failed lanes repeat the first healthy run from now on
                     lanes = np.where(alive, np.arange(n), np.flatnonzero(alive)[0])
-                    sel = padded_lanes(lanes)
-                    run_p, run_s, run_c = (take(tree, jnp.asarray(sel))
-                                           for tree in (p_b, s_b, c_b))
+                    sel, (run_p, run_s, run_c) = select(lanes)
     finally:
         bar.close()
     wall = _time.perf_counter() - start
