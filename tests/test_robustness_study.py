@@ -104,6 +104,13 @@ def test_force_sweep_error_shrinks_quadratically_to_the_exact_limit(small_arm):
                                progress=False)
     np.testing.assert_allclose(k[1], np.asarray(direct.ellipse.tangential_stiffness)[0],
                                rtol=SAME_COMPUTATION_RTOL)
+    # some of its sites, in another order (how the study's step check takes its distal ones)
+    part = sweep.at_sites([2, 0])
+    np.testing.assert_array_equal(np.asarray(part.sites), [2, 0])
+    np.testing.assert_array_equal(np.asarray(part.tangential()), np.asarray(sweep.tangential())[..., [2, 0]])
+    np.testing.assert_array_equal(np.asarray(part.K_linear), np.asarray(sweep.K_linear)[:, [2, 0]])
+    with pytest.raises(ValueError, match="site 5 is not one of the sweep's sites"):
+        sweep.at_sites([0, 5])
 
 
 def test_spring_system_stiffness_does_not_change_with_force_and_unstable_sites_are_recorded(example):

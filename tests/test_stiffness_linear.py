@@ -43,6 +43,49 @@ def test_finite_estimate_converges_to_linear_limit_at_second_order(arm):
     assert errors[-1] < 1e-4, errors
 
 
+def test_step_counts_share_one_compilation_and_converge(arm):
+    """The probe's step count is traced: the finite probe and the exact limit compile once for
+    8, 16 and 32 steps (the robustness and probe-interval studies change it; each compilation
+    costs 10-14 s at N = 20). The count is honoured: K moves less from 16 to 32 steps than from
+    8 to 16, and at every count the 0.01 N estimate stays within its O(F^2) distance of the
+    limit of the same steps (1e-4 relative at 0.01 N)."""
+    import logging
+
+    import jax
+
+    params, states, acts = arm
+    sites = [0, 2]
+    compiled = []
+
+    class Compilations(logging.Handler):
+        def emit(self, record):
+            message = record.getMessage()
+            if message.startswith("Finished XLA compilation of"):
+                compiled.append(message.split()[4])
+
+    handler = Compilations()
+    logging.getLogger("jax").addHandler(handler)
+    k_lin, k_fin = [], []
+    try:
+        with jax.log_compiles(True):
+            for steps in (8, 16, 32):
+                model = OctopusArmModel(params, probe_steps=steps)
+                k_lin.append(np.asarray(linear_response_stiffness(model, states, acts, sites)
+                                        .stiffness()))
+                k_fin.append(np.asarray(measure_stiffness(model, states, acts, sites,
+                                                          ProbeSettings(), progress=False).K))
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    for kernel in ("jit(_arm_linear_times)", "jit(_probe_times)"):
+        assert compiled.count(kernel) <= 1, compiled
+    scale = np.abs(k_lin[-1]).max()
+    coarse, fine = np.abs(k_lin[0] - k_lin[1]).max(), np.abs(k_lin[1] - k_lin[2]).max()
+    assert fine < 0.5 * coarse, (coarse / scale, fine / scale)
+    assert fine > 1e-9 * scale  # 32 steps are not 16
+    for lin, fin in zip(k_lin, k_fin):
+        assert np.abs(fin - lin).max() < 1e-3 * scale  # 1e-4 measured at every count
+
+
 def test_linear_limit_recovers_closed_form_springs():
     spec = importlib.util.spec_from_file_location("spring_mass_lin", EXAMPLE)
     mod = importlib.util.module_from_spec(spec)

@@ -183,10 +183,13 @@ def _case_results(case: ProbeCase, settings: ProbeIntervalStudyConfig, probe_cfg
     out = {"tangent": tangent, "variants": [v.value for v in model.static_variants]}
 
     small = []
+    every = np.arange(model.n_sites)
     for dt in settings.intervals_s:
         m = OctopusArmModel(case.params, probe_steps=probe_steps_at(settings, probe_cfg, dt),
                             force_split=probe_cfg.force_split)
-        small.append(np.asarray(linear_response_stiffness(m, states, acts, sites, dt).K[0]))
+        # every site, then the requested ones: the robustness study's compiled limit, for
+        # every interval's step count (traced), not one compilation per count (13 s each)
+        small.append(np.asarray(linear_response_stiffness(m, states, acts, every, dt).K[0])[sites])
         bar.update(1)
     out["small_K"] = np.stack(small, axis=-3)  # (S, V, I, 2, 2)
 
@@ -198,7 +201,6 @@ def _case_results(case: ProbeCase, settings: ProbeIntervalStudyConfig, probe_cfg
         # as the reaching and bending studies' (one compilation less in `octoarm reproduce`)
         probe = ProbeSettings(force_n=probe_cfg.force_n, interval_s=dt,
                               n_directions=probe_cfg.n_directions)
-        every = np.arange(m.n_sites)
         field = measure_stiffness(m, states, acts, every, probe, progress=False)
         fits = [stiffness_field(field.probes, variant=v) for v in range(len(out["variants"]))]
         finite.append(np.stack([np.asarray(f.K[0])[sites] for f in fits], axis=1))  # (S, V, 2, 2)

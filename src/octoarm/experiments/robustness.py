@@ -535,9 +535,12 @@ def run_robustness(reaching: xr.Dataset, settings: RobustnessStudyConfig, *,
     check, check_steps = None, settings.steps_check_factor * model.probe_steps
     if check_steps:
         fine = OctopusArmModel(model.params, probe_steps=check_steps, force_split=model.force_split)
-        check = probe_sweep(fine, state, activation, steps_check_sites(model.n_sites),
+        # every site, then the check's: the compiled probe of the reaching study and of the
+        # sweep above (the step count is traced), not a compilation of its own (12 s on 2 cores)
+        check = probe_sweep(fine, state, activation, sites,
                             [settings.baseline_force_n, settings.large_force_n],
-                            [settings.baseline_interval_s], linear=False, progress=progress)
+                            [settings.baseline_interval_s], linear=False,
+                            progress=progress).at_sites(steps_check_sites(model.n_sites))
     return robustness_dataset(model, sweep, settings, time_s, check, check_steps)
 
 

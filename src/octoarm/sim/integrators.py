@@ -563,7 +563,7 @@ def integrate_fixed_shared(
     y0: Float[Array, " n"],
     loads,
     h: Array,
-    n_steps: int,
+    n_steps: int | Array,
     jac_fn=None,
     group: int = COPY_GROUP,
     lu_factor=lu_factor_each,
@@ -585,7 +585,9 @@ def integrate_fixed_shared(
     :data:`COPY_GROUP`). The reference's matrix is factorised by ``lu_factor``
     (default :func:`lu_factor_each`: one matrix per LAPACK call even when
     several probe times are ``vmap``-ed, so that the times may be split over
-    CPU devices, see :func:`octoarm.stiffness.probe.probe_runs`). Returns
+    CPU devices, see :func:`octoarm.stiffness.probe.probe_runs`). ``n_steps``
+    may be a traced integer (a ``while`` loop then; forward-mode differentiable
+    only), so that one compiled probe serves every step count. Returns
     (reference final state, copies' final states).
     """
     acc_ref = acc_of_load(None)
@@ -596,7 +598,7 @@ def integrate_fixed_shared(
     pick = np.minimum(np.arange(n_groups * group), batch - 1).reshape(n_groups, group)
     grouped_loads = jax.tree_util.tree_map(lambda a: a[pick], loads)
 
-    def body(carry, _):
+    def body(_, carry):
         y_ref, ys = carry
         matrix = InverseRosenbrockMatrix.of(rosenbrock_matrix(acc_ref, 0.0, y_ref, h, jac_fn,
                                                               lu_factor=lu_factor))
@@ -608,8 +610,8 @@ def integrate_fixed_shared(
         def one_group(args):
             return jax.vmap(copy)(*args)
 
-        return (y_ref_new, jax.lax.map(one_group, (ys, grouped_loads))), None
+        return y_ref_new, jax.lax.map(one_group, (ys, grouped_loads))
 
     ys0 = jnp.broadcast_to(y0, (n_groups, group) + y0.shape)
-    (y_ref, ys), _ = jax.lax.scan(body, (y0, ys0), None, length=n_steps)
+    y_ref, ys = jax.lax.fori_loop(0, n_steps, body, (y0, ys0))  # a scan for a Python int
     return y_ref, ys.reshape((n_groups * group,) + y0.shape)[:batch]

@@ -171,16 +171,22 @@ class OctopusArmModel(ProbeableModel):
         y, _ = integrate_fixed(acc, 0.0, state.flat(), h, self.probe_steps, True, jac)
         return ArmState.from_flat(y, self.params.rest_positions.shape)
 
-    def run_batch(self, state: ArmState, activation, loads, duration_s):
+    def run_batch(self, state: ArmState, activation, loads, duration_s, n_steps=None):
+        """:meth:`ProbeableModel.run_batch`; ``n_steps`` (with ``shared_jacobian`` only): the
+        number of fixed steps in place of ``probe_steps``, which may be a traced integer, so
+        that one compiled probe serves every step count (:func:`octoarm.stiffness.probe.probe_runs`)."""
         if not self.shared_jacobian:
+            if n_steps is not None:
+                raise ValueError("n_steps applies to the shared-Jacobian runs only")
             return super().run_batch(state, activation, loads, duration_s)
         schedule = ConstantActivation(activation)
 
         def acc_of_load(load):
             return arm_acceleration_fn(self.params, schedule, load)
 
-        h = duration_s / self.probe_steps
+        steps = self.probe_steps if n_steps is None else n_steps
+        h = duration_s / jnp.asarray(steps, dtype=jnp.float64)
         jac = arm_jacobian_fn(self.params, schedule, None)
-        y_ref, ys = integrate_fixed_shared(acc_of_load, state.flat(), loads, h, self.probe_steps, jac)
+        y_ref, ys = integrate_fixed_shared(acc_of_load, state.flat(), loads, h, steps, jac)
         shape = self.params.rest_positions.shape
         return ArmState.from_flat(y_ref, shape), ArmState.from_flat(ys, shape)

@@ -76,7 +76,7 @@ from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
 from octoarm.sim import integrators
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
-from octoarm.stiffness.probe import DEFAULT_INTERVAL_S, check_sites
+from octoarm.stiffness.probe import DEFAULT_INTERVAL_S, check_sites, traced_steps
 
 DEFAULT_TIME_CHUNK = 50  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
 # XLA CPU: hand only the matrix products to YNNPACK, not the elementwise work around them
@@ -123,13 +123,15 @@ def _linear_one_time(model: ProbeableModel, state, activation, sites, duration_s
     return j_x, j_f
 
 
-def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, sites, duration_s):
-    """The shared-matrix tangent recursion of the module docstring at one time: (J_x, J_F)."""
+def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, sites, duration_s,
+                       n_steps):
+    """The shared-matrix tangent recursion of the module docstring at one time: (J_x, J_F);
+    ``n_steps`` the number of steps (a traced integer: one compilation for every count)."""
     params = model.params
     shape = params.rest_positions.shape
     n = params.rest_positions.size
     n_s = sites.shape[0]
-    h = duration_s / model.probe_steps
+    h = duration_s / jnp.asarray(n_steps, dtype=jnp.float64)
     zero_load = model.zero_load()
 
     # tangent columns: site s pushed along x (column 2 s) and along y (column 2 s + 1)
@@ -161,7 +163,7 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
                 out = out + (c * scale) * t
         return out
 
-    def step(carry, _):
+    def step(_, carry):
         y, dy_q, dy_v = carry
         ks, dkq, dkv = [], [], []
         for i in range(6):  # unrolled: static tableau coefficients, no stage bookkeeping arrays
@@ -185,12 +187,11 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
         y_new = combine(a_mat[5, :5], ks, y) + ks[5]
         dy_q_new = combine(a_mat[5, :5], dkq, dy_q) + dkq[5]
         dy_v_new = combine(a_mat[5, :5], dkv, dy_v) + dkv[5]
-        return (y_new, dy_q_new, dy_v_new), None
+        return y_new, dy_q_new, dy_v_new
 
     y0 = state.flat()
     dy0 = jnp.zeros((n, 2 * n_s), dtype=y0.dtype)
-    (y_end, dy_q_end, dy_v_end), _ = jax.lax.scan(step, (y0, dy0, dy0), None,
-                                                   length=model.probe_steps)
+    y_end, dy_q_end, dy_v_end = jax.lax.fori_loop(0, n_steps, step, (y0, dy0, dy0))
     dy_end = jnp.concatenate([dy_q_end, dy_v_end], axis=0)
 
     end = ArmState.from_flat(y_end, shape)
@@ -209,11 +210,12 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
 
 
 @eqx.filter_jit(compiler_options=XLA_CPU_OPTIONS)
-def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sites, duration_s):
-    """The arm's fast path for a chunk of times (leading axis), one compiled call."""
-    return jax.vmap(lambda st, act: _arm_tangent_probe(model, st, act, sites, duration_s))(
-        states, activations
-    )
+def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sites, duration_s,
+                      n_steps):
+    """The arm's fast path for a chunk of times (leading axis), one compiled call; ``model``
+    and ``n_steps`` as :func:`~octoarm.stiffness.probe.traced_steps` gives them."""
+    return jax.vmap(lambda st, act: _arm_tangent_probe(model, st, act, sites, duration_s,
+                                                       n_steps))(states, activations)
 
 
 def _take(tree, index):
@@ -265,10 +267,11 @@ def linear_response_stiffness(
         def place(tree):
             return tree if sharding is None else jax.device_put(tree, sharding)
 
+        kmodel, n_steps = traced_steps(model)  # one compilation for every probe_steps
         for start in range(0, n_t, chunk):
             idx = jnp.asarray(np.arange(start, start + chunk).clip(max=n_t - 1))
-            res = _arm_linear_times(model, place(_take(states, idx)),
-                                    place(_take(activations, idx)), sites_j, dur)
+            res = _arm_linear_times(kmodel, place(_take(states, idx)),
+                                    place(_take(activations, idx)), sites_j, dur, n_steps)
             m = min(chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
     else:

@@ -19,6 +19,7 @@ chunk, time and site (no recompilation per probe).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -35,6 +36,7 @@ from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
 from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
+from octoarm.stiffness.options import DEFAULT_PROBE_STEPS
 
 DEFAULT_FORCE_N = 0.01  # the paper's baseline F_ext (Section III, VI)
 DEFAULT_INTERVAL_S = 0.002  # the probe interval dt_probe; see ProbeSettings
@@ -163,13 +165,15 @@ def _take(tree, index):
     return jax.tree_util.tree_map(lambda a: a[index], tree)
 
 
-def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s):
-    """dx, dF, point and tangent of every site and direction at one time (one state)."""
+def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s, n_steps=None):
+    """dx, dF, point and tangent of every site and direction at one time (one state);
+    ``n_steps``: the traced step count of :func:`traced_steps`, or None."""
     n_s, n_d = sites.shape[0], forces.shape[0]
     site_flat = jnp.repeat(sites, n_d)
     force_flat = jnp.tile(forces, (n_s, 1))
     loads = jax.vmap(model.point_load)(site_flat, force_flat)
-    ref_end, ends = model.run_batch(state, act, loads, duration_s)
+    steps = {} if n_steps is None else {"n_steps": n_steps}
+    ref_end, ends = model.run_batch(state, act, loads, duration_s, **steps)
     zero = model.zero_load()
     x_unp = jax.vmap(lambda s: model.site_point(ref_end, s))(sites)
     f_unp = jax.vmap(lambda s: model.static_site_force_variants(ref_end, act, zero, s))(sites)
@@ -183,17 +187,35 @@ def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s):
 
 
 @eqx.filter_jit
-def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s):
+def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s,
+                 n_steps=None):
     """dx, dF, point and tangent for a chunk of times: every site and direction at each time."""
-    return jax.vmap(lambda state, act: _probe_one(model, state, act, sites, forces, duration_s))(
-        states, activations)
+    return jax.vmap(lambda state, act: _probe_one(model, state, act, sites, forces, duration_s,
+                                                  n_steps))(states, activations)
 
 
 @eqx.filter_jit
-def _probe_pairs(models: ProbeableModel, states, activations, sites, forces, duration_s):
+def _probe_pairs(models: ProbeableModel, states, activations, sites, forces, duration_s,
+                 n_steps=None):
     """:func:`_probe_times` for a chunk of (model, time) pairs: ``models`` has a leading axis too."""
     return jax.vmap(lambda model, state, act: _probe_one(model, state, act, sites, forces,
-                                                         duration_s))(models, states, activations)
+                                                         duration_s, n_steps))(
+        models, states, activations)
+
+
+def traced_steps(model: ProbeableModel):
+    """``(model, n_steps)`` as the compiled probe takes them.
+
+    The arm's shared-Jacobian runs take their step count as a traced integer
+    ``n_steps``, and the model goes in with the default count in its static
+    field: one compilation then serves every ``probe_steps`` (the robustness
+    study's step check, the probe-interval study's long intervals; about 12 s
+    each on 2 cores). Other models go in as they are, ``n_steps`` None.
+    """
+    if isinstance(model, OctopusArmModel) and model.shared_jacobian:
+        return (dataclasses.replace(model, probe_steps=DEFAULT_PROBE_STEPS),
+                jnp.asarray(model.probe_steps, dtype=jnp.int32))
+    return model, None
 
 
 def check_sites(model: ProbeableModel, sites) -> np.ndarray:
@@ -287,14 +309,15 @@ def probe_runs(
     t_chunk = max(1, settings.chunk_size // per_time)
     t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
     t_chunk, place = _device_split(model, t_chunk)
+    kmodel, n_steps = traced_steps(model)
     outs = []
     with (ProgressBar(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
           one_lapack_thread()):
         for start in range(0, n_t, t_chunk):
             idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
             res = _probe_times(
-                model, place(_take(states, jnp.asarray(idx))),
-                place(_take(activations, jnp.asarray(idx))), sites_j, forces, dur,
+                kmodel, place(_take(states, jnp.asarray(idx))),
+                place(_take(activations, jnp.asarray(idx))), sites_j, forces, dur, n_steps,
             )
             m = min(t_chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
@@ -419,7 +442,7 @@ def measure_stiffness_batch(
         raise ValueError(f"every model needs the same number of probe times, got {sorted(lengths)}")
     (n_t,) = lengths
     # NumPy leaves: a chunk's pairs are gathered on the host, not by one dispatch per leaf
-    models_b = jax.tree_util.tree_map(np.asarray, stack(models, "model"))
+    models_b, n_steps = traced_steps(jax.tree_util.tree_map(np.asarray, stack(models, "model")))
     states_b = jax.tree_util.tree_map(np.asarray, stack(states, "model's states"))
     acts_b = jax.tree_util.tree_map(np.asarray, stack(activations, "model's activations"))
     sites_j = jnp.asarray(sites_np)
@@ -440,7 +463,7 @@ def measure_stiffness_batch(
                 place(take(models_b, member)),
                 place(jax.tree_util.tree_map(lambda a: a[member, time], states_b)),
                 place(jax.tree_util.tree_map(lambda a: a[member, time], acts_b)),
-                sites_j, forces, dur,
+                sites_j, forces, dur, n_steps,
             )
             m = min(p_chunk, n_pairs - start)
             outs.append([np.asarray(r)[:m] for r in res])

@@ -57,6 +57,22 @@ class ProbeSweep(eqx.Module):
     linear_unstable: Bool[Array, "I S"]
     probed: Bool[Array, "I F"]
 
+    def at_sites(self, sites) -> ProbeSweep:
+        """The sweep at some of its sites (site indices, each one of ``sites``), in that order."""
+        wanted = np.asarray(sites).reshape(-1)
+        have = np.asarray(self.sites)
+        missing = wanted[~np.isin(wanted, have)]
+        if missing.size:
+            raise ValueError(f"site {int(missing[0])} is not one of the sweep's sites "
+                             f"{have.tolist()}")
+        i = jnp.asarray(np.searchsorted(have, wanted) if np.all(np.diff(have) > 0)
+                        else np.array([int(np.flatnonzero(have == w)[0]) for w in wanted]))
+        return ProbeSweep(
+            self.forces_n, self.intervals_s, self.sites[i], self.K[:, :, i],
+            self.relative_residual[:, :, i], self.K_linear[:, i], self.tangent[i],
+            self.point[i], self.unstable[:, :, i], self.linear_unstable[:, i], self.probed,
+        )
+
     def tangential(self, variant: int = 0) -> Float[Array, "I F S"]:
         """Tangential stiffness t^T K t (N/m) of the finite-force fits, under ``variant``."""
         return ellipse_metrics(self.K[..., variant, :, :], self.tangent).tangential_stiffness
