@@ -82,7 +82,7 @@ from jaxtyping import Array, Bool, Float
 
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.params import ArmParams
-from octoarm.runtime import require_x64
+from octoarm.runtime import RUN_FEW_TIMES, require_x64
 from octoarm.stiffness.ellipse import antisymmetric_norm
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.limits import (
@@ -166,6 +166,12 @@ def relaxed_site_compliance(mech: MechanicalModel, state, activation, pairs) -> 
     q_free0 = q0[free]
     a = -jax.jacfwd(phi)(q_free0)
     g = jax.jacfwd(lambda qf: mech.constraints(full(qf)))(q_free0)
+    return _kkt_compliance(q0, free, a, g, pairs)
+
+
+def _kkt_compliance(q0, free, a, g, pairs) -> Float[Array, "S 3 3"]:
+    """:func:`relaxed_site_compliance` from the configuration ``q0``, the free coordinates'
+    indices ``free``, ``a`` = -dPhi/dq (m, m) N/m and the constraint Jacobian ``g`` (c, m)."""
     j_free = jax.vmap(lambda pr: _site_maps(q0, pr)[0][:, free])(pairs)  # (S, 3, m)
     m, c = a.shape[0], g.shape[0]
     n_s = j_free.shape[0]
@@ -217,15 +223,16 @@ def _unit_diagonal(k):
     return k / (d[..., :, None] * d[..., None, :])
 
 
-@eqx.filter_jit
+@eqx.filter_jit(compiler_options=RUN_FEW_TIMES)  # one time per call
 def _impedance_one(model, mech, state, activation, pairs, rcond):
     rs = reduced_statics(mech, state, activation)
     h = rs.hessian
     lam = jnp.linalg.eigvalsh(0.5 * (h + h.T))
     singular = lam[0] <= rcond * jnp.max(jnp.abs(lam))
     q0 = mech.configuration(state)
-
-    comps = relaxed_site_compliance(mech, state, activation, pairs)
+    # the KKT system of relaxed_site_compliance from the statics' own Jacobians, not again
+    comps = _kkt_compliance(q0, np.flatnonzero(mech.free_coordinates()), -rs.jacobian,
+                            rs.constraint_jacobian, pairs)
 
     def per_site(pair, comp):
         k = jnp.linalg.inv(comp)
