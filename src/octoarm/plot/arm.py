@@ -13,8 +13,8 @@ drawn in millimetres (axis labels ``x (mm)``, ``y (mm)``), with equal aspect.
 Figures are built with :class:`matplotlib.figure.Figure` on the Agg canvas
 (no display, no pyplot global state) and every file is written atomically
 (temporary file, then rename: :func:`octoarm.io.netcdf.atomic_path`).
-GIFs are written by :class:`matplotlib.animation.PillowWriter`; no ffmpeg is
-needed.
+GIFs are written by Pillow, frame by frame as :class:`matplotlib.animation.PillowWriter`
+writes them; no ffmpeg is needed.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from matplotlib.animation import PillowWriter
+from PIL import Image
 from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
 from matplotlib.collections import PolyCollection
@@ -390,19 +390,30 @@ def animate_arm(
     figure = new_figure(_single_figsize(limits), dpi)
     ax = figure.add_subplot()
     _colorbar(figure, ax, cmap, vmin, vmax, colorbar_label)
-    writer = PillowWriter(fps=fps)
-    with atomic_path(path) as tmp, writer.saving(figure, str(tmp), dpi):
-        for index in chosen:
-            ax.clear()
-            draw_arm(ax, x[index], a[index], cmap=cmap, vmin=vmin, vmax=vmax)
-            _set_limits(ax, limits)
-            ax.set_title(f"t = {t[index]:.3f} s")
-            if overlay is not None:
-                overlay(ax, int(index))
-            writer.grab_frame()
-            # the limits are fixed, so the first frame's constrained layout holds for every frame;
-            # keeping it saves re-solving the layout per frame (about half of a frame's cost)
-            figure.set_layout_engine("none")
+    frames = []
+    drawn: list = []
+    for index in chosen:
+        # the axes, their ticks and limits stay; only the last frame's artists go (clearing
+        # the axes rebuilt every tick per frame: 60 % of a frame's cost)
+        for artist in drawn:
+            artist.remove()
+        kept = set(ax.get_children())
+        draw_arm(ax, x[index], a[index], cmap=cmap, vmin=vmin, vmax=vmax)
+        _set_limits(ax, limits)
+        ax.set_title(f"t = {t[index]:.3f} s")
+        if overlay is not None:
+            overlay(ax, int(index))
+        drawn = [artist for artist in ax.get_children() if artist not in kept]
+        figure.canvas.draw()  # once (savefig drew twice: a layout pass, then the pixels)
+        frame = Image.fromarray(np.asarray(figure.canvas.buffer_rgba()).copy(), "RGBA")
+        # opaque frames as RGB, which GIF's palette conversion takes better (as PillowWriter)
+        frames.append(frame if frame.getextrema()[3][0] < 255 else frame.convert("RGB"))
+        # the limits are fixed, so the first frame's constrained layout holds for every frame;
+        # keeping it saves re-solving the layout per frame
+        figure.set_layout_engine("none")
+    with atomic_path(path) as tmp:  # as matplotlib's PillowWriter writes its frames
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=int(1000 / fps), loop=0)
     return path
 
 
