@@ -12,7 +12,9 @@ beside the others: one process keeps the 2 cores only about 1.3-1.5 busy
 While the first process simulates the reach, the second compiles the reach's
 probe kernel (:func:`~octoarm.experiments.reaching.compile_reaching_probe`);
 with the persistent compilation cache on (the command line's default) the
-first then loads it instead of compiling it. A study that reads the reaching
+first then loads it instead of compiling it; next it compiles the exact
+small-force limit that the robustness and probe-interval studies take after the
+reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A study that reads the reaching
 dataset starts once the reaching study has written it. The results are the
 same in either process. A current result is read back, not recomputed, so
 an interrupted run resumes with the first study missing; ``recompute``
@@ -145,6 +147,23 @@ def _warm_up(config, quick: bool) -> None:
     compile_reaching_probe(study_config(get_study("reaching"), config, quick=quick))
 
 
+def _uses_end_state_limit(studies, config, quick: bool) -> bool:
+    """Whether the robustness or probe-interval study of this run takes the exact small-force
+    limit of one state (:func:`~octoarm.experiments.robustness.compile_end_state_limit`)."""
+    from octoarm.experiments.robustness import linear_intervals
+
+    if "probe_interval" in studies:
+        return True
+    return "robustness" in studies and bool(linear_intervals(
+        study_config(get_study("robustness"), config, quick=quick).study.robustness).any())
+
+
+def _warm_up_limit(config, quick: bool) -> None:
+    from octoarm.experiments.robustness import compile_end_state_limit
+
+    compile_end_state_limit(study_config(get_study("robustness"), config, quick=quick))
+
+
 def _identify(out: Path, *, quick: bool, recompute: bool, progress: bool, workers: int):
     """The identification study into ``out`` (its packaged grid) on a local Dask cluster of
     ``workers`` processes (1: in this process); its :class:`~octoarm.experiments.identify.IdentifyResult`."""
@@ -244,7 +263,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
 
     with cleanup_on_forced_exit(stop):
         try:
-            warm_up = None
+            warm_up = warm_up_limit = None
             reaching_study = get_study("reaching")
             if pool is not None and members == 1 and "reaching" in studies and (
                     recompute or not is_current(
@@ -252,6 +271,9 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                     reaching_study.identity(study_config(reaching_study, config, quick=quick),
                                             None))):
                 warm_up = pool.submit(_warm_up, config, quick)  # for the first to load
+                if _uses_end_state_limit(studies, config, quick):
+                    # and the limit that the studies after the reach take, before they start
+                    warm_up_limit = pool.submit(_warm_up_limit, config, quick)
             for name in second:  # those needing the reach wait for it
                 if not get_study(name).needs_reaching or "reaching" not in studies:
                     submit(name, None)
@@ -270,8 +292,9 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
             for name in second:
                 res, seconds = futures[name].result()
                 done(name, res, seconds, " (second process)")
-            if warm_up is not None:
-                warm_up.result()  # its errors too
+            for job in (warm_up, warm_up_limit):
+                if job is not None:
+                    job.result()  # its errors too
         except KeyboardInterrupt as error:  # one line, naming what finished
             raise type(error)(stop()) from None
         except BaseException:  # failed: the second process stops now too

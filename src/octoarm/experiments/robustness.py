@@ -137,6 +137,25 @@ def reaching_end_state(reaching: xr.Dataset) -> tuple[OctopusArmModel, ArmState,
     return model, state, activation, float(last["time"].values)
 
 
+def compile_end_state_limit(cfg: Config) -> None:
+    """Compile the exact small-force limit of one state at every site, by taking it at the
+    initial state of ``cfg``: the kernel that this study's sweep and the probe-interval study
+    call (:func:`~octoarm.stiffness.linear.linear_response_stiffness`; the step count is
+    traced, so one kernel serves both). With the persistent compilation cache on, ``octoarm
+    reproduce`` compiles it in its second process while the first finishes the reach
+    (:mod:`octoarm.experiments.reproduce`)."""
+    from octoarm.experiments.reaching import probed_model
+    from octoarm.io.config import build_run
+    from octoarm.stiffness.linear import linear_response_stiffness
+
+    params, state0, schedule, _ = build_run(cfg)
+    model = probed_model(cfg, params)
+    states = ArmState(state0.positions[None], state0.velocities[None])
+    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    linear_response_stiffness(model, states, activation, np.arange(model.n_sites),
+                              cfg.probe.interval_s)
+
+
 def robustness_dataset(model: OctopusArmModel, sweep: ProbeSweep, settings: RobustnessStudyConfig,
                        time_s: float, check: ProbeSweep | None = None,
                        check_steps: int = 0) -> xr.Dataset:
