@@ -140,8 +140,9 @@ __all__ = [
 
 
 #: XLA options of the kernels a study calls a few times, whose compilation costs more than
-#: their runs (the impedance, the relaxed and instantaneous limits of one state, a trajectory's
-#: diagnostics, the fits): LLVM's optimisation off. The reaching study's impedance at 102 times
-#: took 4.5 s with its compilation instead of 7.8 s, its runs 0.98 s instead of 0.75 s (2-core
-#: machine; ``benchmarks/compile_profile.py`` gives every kernel's compile time).
+#: their runs (the impedance and the relaxed and instantaneous limits of one state): LLVM's
+#: optimisation off. The reaching study's impedance at 102 times took 4.5 s with its
+#: compilation instead of 7.8 s, its runs 0.98 s instead of 0.75 s (2-core machine;
+#: ``benchmarks/compile_profile.py`` gives every kernel's compile time). Only for kernels whose
+#: callers run on the host: JAX refuses compiler options on a jit nested in another.
 RUN_FEW_TIMES: dict = {"xla_backend_optimization_level": 0}

@@ -28,7 +28,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from octoarm.progress import ProgressBar
-from octoarm.runtime import RUN_FEW_TIMES, require_x64
+from octoarm.runtime import require_x64
 from octoarm.batching import apply_in_chunks, stack, take, time_sharding
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
@@ -175,7 +175,7 @@ class Trajectory(eqx.Module):
 DIAGNOSTICS_CHUNK = 64
 
 
-@eqx.filter_jit(compiler_options=RUN_FEW_TIMES)
+@eqx.filter_jit
 def diagnostics(params: ArmParams, external, activations, positions, velocities):
     """Forces, areas and energies at saved states and their activations (vectorised over time).
 

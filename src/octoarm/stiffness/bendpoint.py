@@ -52,7 +52,6 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from octoarm.model import geometry
-from octoarm.runtime import RUN_FEW_TIMES
 
 DEFAULT_BEND_THRESHOLD_DEG = 45.0  # [H12] IV-A: adjacent segments differing by more than 45 deg
 
@@ -262,7 +261,7 @@ def detect_bend(
     return jax.tree.map(lambda leaf: leaf.reshape(batch + leaf.shape[1:]), result)
 
 
-@functools.partial(jax.jit, static_argnames="use_front", compiler_options=RUN_FEW_TIMES)
+@functools.partial(jax.jit, static_argnames="use_front")
 def _detect_bend_flat(flat, threshold_rad, front, rest_arc_positions, use_front):
     """:func:`_detect_bend_one` mapped over the flattened leading dims, compiled once per shape."""
 

@@ -36,15 +36,12 @@ eigenvalue error is of order ``eps * |lambda_major|``, so a shape ratio of
 through it.)
 """
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from octoarm.batching import apply_in_chunks
-from octoarm.runtime import RUN_FEW_TIMES
 
 #: Matrices per compiled call of :func:`ellipse_metrics` and ``fit_stiffness`` on concrete
 #: arrays (the last call padded): one compilation serves every number of times and sites.
@@ -157,7 +154,7 @@ def ellipse_metrics(K: Float[Array, "... 2 2"], tangent: Float[Array, "... 2"]) 
     return apply_in_chunks(_ellipse_metrics, (K, tangent), (2, 1), ELEMENT_CHUNK)
 
 
-@functools.partial(jax.jit, compiler_options=RUN_FEW_TIMES)
+@jax.jit
 def _ellipse_metrics(K, tangent) -> EllipseMetrics:
     """Body of :func:`ellipse_metrics`."""
     K = jnp.asarray(K)

@@ -56,15 +56,12 @@ is large by construction (the paper's 150 % at the bend).
 Also reported: ``antisymmetric_norm = ||(K - K^T)/2||_F / ||K||_F``.
 """
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from octoarm.batching import apply_in_chunks
-from octoarm.runtime import RUN_FEW_TIMES
 from octoarm.stiffness.ellipse import ELEMENT_CHUNK, antisymmetric_norm, symmetric_eig_2x2
 
 MIN_DIRECTIONS = 3  # n - 2 > 0 degrees of freedom are needed for the residual variance
@@ -130,7 +127,7 @@ def fit_stiffness(
     return apply_in_chunks(_fit_stiffness, (dx, dF_static), (2, 2), ELEMENT_CHUNK)
 
 
-@functools.partial(jax.jit, compiler_options=RUN_FEW_TIMES)
+@jax.jit
 def _fit_stiffness(dx, dF_static):
     """Body of :func:`fit_stiffness` after the shape checks (in chunks: one compilation)."""
     n_dir = dx.shape[-2]
