@@ -475,11 +475,22 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
+#: The command line as a terminal starts it, where Ctrl-C raises KeyboardInterrupt. A child
+#: inherits an ignored SIGINT from its parent, and Python leaves it ignored; a shell without job
+#: control starts a background command (``make test &``) with SIGINT ignored, and both tests
+#: below then failed: the command ran on through the Ctrl-C. How the suite was started must
+#: not decide them.
+CLI = [sys.executable, "-c",
+       "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+       "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+       "from octoarm.cli import main; sys.exit(main())"]
+
+
 def _start_simulate(folder: Path, duration_s: float) -> subprocess.Popen:
     config = folder / "long.toml"
     config.write_text(TINY_TOML.replace("duration_s = 0.02", f"duration_s = {duration_s}"))
     return subprocess.Popen(
-        [sys.executable, "-m", "octoarm.cli", "--compile-cache", "none", "simulate", str(config),
+        [*CLI, "--compile-cache", "none", "simulate", str(config),
          "-o", str(folder / "out.nc"), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
 
@@ -552,7 +563,7 @@ def test_interrupted_reproduce_stops_its_second_process_and_names_what_finished(
     (tmp_path / "tiny.toml").write_text("[arm]\nn_segments = 3\n")  # square and tapered arms
     out = tmp_path / "quick"
     process = subprocess.Popen(
-        [sys.executable, "-m", "octoarm.cli", "--compile-cache", "none", "reproduce", "--quick",
+        [*CLI, "--compile-cache", "none", "reproduce", "--quick",
          "--config", str(tmp_path / "tiny.toml"), "-o", str(out), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
         start_new_session=True)
