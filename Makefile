@@ -67,6 +67,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_probes.py
 	$(PY) benchmarks/bench_limits.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_reproduce.py
 
 clean:
 	rm -rf $(VENV) $(NEWEST_VENV) out docs/_build docs/tutorials/_pages
