@@ -107,7 +107,8 @@ def test_force_sweep_error_shrinks_quadratically_to_the_exact_limit(small_arm):
     # some of its sites, in another order (how the study's step check takes its distal ones)
     part = sweep.at_sites([2, 0])
     np.testing.assert_array_equal(np.asarray(part.sites), [2, 0])
-    np.testing.assert_array_equal(np.asarray(part.tangential()), np.asarray(sweep.tangential())[..., [2, 0]])
+    np.testing.assert_array_equal(np.asarray(part.tangential()),
+                                  np.asarray(sweep.tangential())[..., [2, 0]])
     np.testing.assert_array_equal(np.asarray(part.K_linear), np.asarray(sweep.K_linear)[:, [2, 0]])
     with pytest.raises(ValueError, match="site 5 is not one of the sweep's sites"):
         sweep.at_sites([0, 5])

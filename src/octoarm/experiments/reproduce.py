@@ -14,8 +14,9 @@ probe kernel (:func:`~octoarm.experiments.reaching.compile_reaching_probe`);
 with the persistent compilation cache on (the command line's default) the
 first then loads it instead of compiling it; next it compiles the exact
 small-force limit that the robustness and probe-interval studies take after the
-reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A study that reads the reaching
-dataset starts once the reaching study has written it. The results are the
+reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A
+study that reads the reaching dataset starts once the reaching study has
+written it. The results are the
 same in either process. A current result is read back, not recomputed, so
 an interrupted run resumes with the first study missing; ``recompute``
 recomputes all of them.

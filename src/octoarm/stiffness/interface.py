@@ -174,7 +174,8 @@ class OctopusArmModel(ProbeableModel):
     def run_batch(self, state: ArmState, activation, loads, duration_s, n_steps=None):
         """:meth:`ProbeableModel.run_batch`; ``n_steps`` (with ``shared_jacobian`` only): the
         number of fixed steps in place of ``probe_steps``, which may be a traced integer, so
-        that one compiled probe serves every step count (:func:`octoarm.stiffness.probe.probe_runs`)."""
+        that one compiled probe serves every step count
+        (:func:`octoarm.stiffness.probe.probe_runs`)."""
         if not self.shared_jacobian:
             if n_steps is not None:
                 raise ValueError("n_steps applies to the shared-Jacobian runs only")

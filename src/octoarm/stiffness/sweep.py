@@ -65,8 +65,7 @@ class ProbeSweep(eqx.Module):
         if missing.size:
             raise ValueError(f"site {int(missing[0])} is not one of the sweep's sites "
                              f"{have.tolist()}")
-        i = jnp.asarray(np.searchsorted(have, wanted) if np.all(np.diff(have) > 0)
-                        else np.array([int(np.flatnonzero(have == w)[0]) for w in wanted]))
+        i = jnp.asarray([int(np.flatnonzero(have == w)[0]) for w in wanted])
         return ProbeSweep(
             self.forces_n, self.intervals_s, self.sites[i], self.K[:, :, i],
             self.relative_residual[:, :, i], self.K_linear[:, i], self.tangent[i],
