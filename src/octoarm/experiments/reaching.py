@@ -570,12 +570,18 @@ def compile_reaching_probe(cfg: Config) -> None:
     """
     from octoarm.stiffness.probe import probe as run_probes
 
-    params, state0, schedule, _ = build_run(cfg)
-    model = probed_model(cfg, params)
-    states = ArmState(state0.positions[None], state0.velocities[None])
-    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    model, states, activation = initial_probe_inputs(cfg)
     run_probes(model, states, activation, np.arange(model.n_sites), build_probe(cfg),
                progress=False)
+
+
+def initial_probe_inputs(cfg: Config) -> tuple[OctopusArmModel, ArmState, jnp.ndarray]:
+    """The probeable arm of ``cfg`` and its initial state and activation, each with a time
+    axis of one: what the compile warm-ups of ``octoarm reproduce`` probe."""
+    params, state0, schedule, _ = build_run(cfg)
+    states = ArmState(state0.positions[None], state0.velocities[None])
+    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    return probed_model(cfg, params), states, activation
 
 
 class ReachingStudy(AbstractStudy):

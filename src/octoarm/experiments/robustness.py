@@ -144,14 +144,10 @@ def compile_end_state_limit(cfg: Config) -> None:
     traced, so one kernel serves both). With the persistent compilation cache on, ``octoarm
     reproduce`` compiles it in its second process while the first finishes the reach
     (:mod:`octoarm.experiments.reproduce`)."""
-    from octoarm.experiments.reaching import probed_model
-    from octoarm.io.config import build_run
+    from octoarm.experiments.reaching import initial_probe_inputs
     from octoarm.stiffness.linear import linear_response_stiffness
 
-    params, state0, schedule, _ = build_run(cfg)
-    model = probed_model(cfg, params)
-    states = ArmState(state0.positions[None], state0.velocities[None])
-    activation = schedule(jnp.asarray(0.0, dtype=jnp.float64))[None]
+    model, states, activation = initial_probe_inputs(cfg)
     linear_response_stiffness(model, states, activation, np.arange(model.n_sites),
                               cfg.probe.interval_s)
 

@@ -76,7 +76,7 @@ from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
 from octoarm.sim import integrators
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
-from octoarm.stiffness.probe import DEFAULT_INTERVAL_S, check_sites, traced_steps
+from octoarm.stiffness.probe import DEFAULT_INTERVAL_S, check_sites, device_split, traced_steps
 
 DEFAULT_TIME_CHUNK = 50  # times per compiled call of the arm's fast path (memory ~ 40 MB per time)
 # XLA CPU: hand only the matrix products to YNNPACK, not the elementwise work around them
@@ -260,13 +260,7 @@ def linear_response_stiffness(
     sites_j = jnp.asarray(sites_np)
     outs = []
     if isinstance(model, OctopusArmModel) and model.shared_jacobian:
-        sharding = time_sharding()
-        n_dev = 1 if sharding is None else sharding.num_devices
-        chunk = -(-min(int(time_chunk), n_t) // n_dev) * n_dev  # a multiple of the devices
-
-        def place(tree):
-            return tree if sharding is None else jax.device_put(tree, sharding)
-
+        chunk, place = device_split(model, min(int(time_chunk), n_t))  # as the probes split
         kmodel, n_steps = traced_steps(model)  # one compilation for every probe_steps
         for start in range(0, n_t, chunk):
             idx = jnp.asarray(np.arange(start, start + chunk).clip(max=n_t - 1))

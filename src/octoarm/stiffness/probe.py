@@ -273,7 +273,7 @@ def _splits_times(model: ProbeableModel) -> bool:
     return isinstance(model, OctopusArmModel) and model.shared_jacobian
 
 
-def _device_split(model: ProbeableModel, chunk: int):
+def device_split(model: ProbeableModel, chunk: int):
     """``(chunk, place)``: a call's batch size rounded up to a multiple of the CPU devices it is
     split over (one share per device), and ``place(tree)`` putting a batch's leaves there; the
     chunk as it is and ``place`` the identity where it is not split (:func:`_splits_times`)."""
@@ -308,7 +308,7 @@ def probe_runs(
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
     t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
-    t_chunk, place = _device_split(model, t_chunk)
+    t_chunk, place = device_split(model, t_chunk)
     kmodel, n_steps = traced_steps(model)
     outs = []
     with (ProgressBar(total=n_t * per_time, unit="probe", delay=3.0, disable=not progress) as bar,
@@ -452,7 +452,7 @@ def measure_stiffness_batch(
     n_pairs = n * n_t
     p_chunk = max(1, settings.chunk_size // per_pair)
     p_chunk = min(p_chunk, 1 << max(n_pairs - 1, 0).bit_length())
-    p_chunk, place = _device_split(models[0], p_chunk)  # the pairs as probe_runs's times
+    p_chunk, place = device_split(models[0], p_chunk)  # the pairs as probe_runs's times
     outs = []
     with (ProgressBar(total=n_pairs * per_pair, unit="probe", delay=3.0, disable=not progress) as bar,
           one_lapack_thread()):
