@@ -194,11 +194,9 @@ def test_declared_missing_values_pass_the_check_but_inf_does_not(tmp_path: Path)
         netcdf.write_dataset(ds.assign(undeclared=("time", arc)), tmp_path / "nan.nc")
 
 
-def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Path) -> None:
-    """The written dataset, returned without reading the file back, is the one a reader loads:
-    values, declared fill values decoded to NaN, attributes, configuration and checksum."""
-    from octoarm.io.results import read_result
-
+def _rich_dataset() -> xr.Dataset:
+    """:func:`_dataset` with fill values, flags, booleans, text and coordinates besides the
+    dimensions'."""
     ds = _dataset().assign(
         bend_arc_position=("time", np.array([np.nan, 0.01, 0.02, np.nan]),
                            {"units": "m", "_FillValue": np.nan}),
@@ -212,7 +210,15 @@ def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Pa
     ).assign_coords(site_arc=("site", np.array([0.0, 0.04, 0.08]), {"units": "m"}),
                     label=("site", np.array(["a", "bb", "ccc"])),
                     row=("row", np.array(["x", "y"])))
-    ds = ds.assign_attrs(one=np.array([2.5]), empty="", count=3)
+    return ds.assign_attrs(one=np.array([2.5]), empty="", count=3)
+
+
+def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Path) -> None:
+    """The written dataset, returned without reading the file back, is the one a reader loads:
+    values, declared fill values decoded to NaN, attributes, configuration and checksum."""
+    from octoarm.io.results import read_result
+
+    ds = _rich_dataset()
     # the returned dataset is made in memory (xarray's coders, no HDF5 read) for plain
     # variables, decoded from the encoded file otherwise (here: a compressed variable)
     compressed = ds.copy()
@@ -239,6 +245,29 @@ def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Pa
             fill, read_fill = mine.encoding.get("_FillValue"), variable.encoding.get("_FillValue")
             assert type(fill) is type(read_fill) and (fill is None or np.array_equal(
                 fill, read_fill, equal_nan=True)), name
+
+
+def test_the_netcdf_c_and_h5netcdf_encoders_write_the_same_dataset(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A result encoded by netCDF-C (the writer) reads back exactly as the h5netcdf encoding
+    it falls back to: values, attributes and the order of the variables."""
+    import h5py
+
+    from octoarm.io.results import read_result
+
+    ds = _rich_dataset()
+    fast = read_result(netcdf.write_dataset(ds, tmp_path / "netcdf_c.nc", CONFIG))
+    with h5py.File(tmp_path / "netcdf_c.nc", "r") as f:  # written by netCDF-C, not h5py
+        assert "netcdf=" in str(f.attrs["_NCProperties"])
+    monkeypatch.setattr(netcdf, "WRITER", "no-such-engine")  # the fallback
+    slow = read_result(netcdf.write_dataset(ds, tmp_path / "h5netcdf.nc", CONFIG))
+    with h5py.File(tmp_path / "h5netcdf.nc", "r") as f:
+        assert "h5netcdf" in str(f.attrs["_NCProperties"])
+    for name in ("octoarm_created_utc", "history"):  # the time of writing
+        fast.attrs.pop(name), slow.attrs.pop(name)
+    xr.testing.assert_identical(fast, slow)
+    assert list(fast.variables) == list(slow.variables) == list(
+        netcdf.write_and_load(ds, tmp_path / "again.nc", CONFIG).variables)
 
 
 def test_every_file_gets_the_cf_global_attributes(tmp_path: Path) -> None:

@@ -1,7 +1,8 @@
 """Atomic netCDF result files with the configuration and provenance as metadata.
 
 Every result of octoarm is an :class:`xarray.Dataset` written as one netCDF4
-file (``engine="h5netcdf"``).  Writing is atomic (DESIGN.md, "Results on
+file, encoded by the netCDF-C library (xarray's ``engine="netcdf4"``; h5netcdf where that
+fails) and read with ``engine="h5netcdf"``; either engine reads the files.  Writing is atomic (DESIGN.md, "Results on
 disk"; STYLE.md, "Packaging and tooling"): the file is written to a
 temporary file in the destination directory, flushed to disk with
 ``fsync`` and moved into place with :func:`os.replace`, so a reader sees
@@ -25,7 +26,7 @@ Metadata written as global attributes:
 * the keys of :func:`provenance`: ``octoarm_version``,
   ``octoarm_git_revision``, ``octoarm_created_utc``, ``version_python``,
   ``version_jax``, ``version_numpy``, ``version_scipy``, ``version_xarray``,
-  ``version_h5netcdf``.
+  ``version_h5netcdf``, ``version_netcdf4``.
 
 Users open results with ``xarray.open_dataset(path)`` or :func:`read_dataset`.
 """
@@ -43,6 +44,7 @@ import platform
 import re
 import subprocess
 import tempfile
+import threading
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -72,6 +74,13 @@ UNKNOWN = "unknown"
 
 #: Marks the temporary files of :func:`atomic_path` (``.NAME.PID.XXXX.tmp.SUFFIX``).
 TMP_MARK = ".tmp"
+
+#: The xarray engine that encodes a plain result (:func:`_encode`): the netCDF-C library. Results
+#: are read with ``engine="h5netcdf"`` (:func:`read_dataset`); either engine reads either's files.
+WRITER = "netcdf4"
+
+#: Held while this process's threads encode with netCDF-C (:func:`_encoded_bytes`).
+_NETCDF_C = threading.Lock()
 
 #: Global attribute holding :func:`data_checksum` of the data variables, written by
 #: :func:`prepare_dataset` and checked when a result is read back.
@@ -128,7 +137,7 @@ def provenance() -> dict[str, str]:
         ``octoarm_created_utc`` (ISO 8601 UTC timestamp, seconds resolution,
         e.g. ``"2025-01-31T12:00:00+00:00"``), and ``version_python``,
         ``version_jax``, ``version_numpy``, ``version_scipy``,
-        ``version_xarray``, ``version_h5netcdf``.  Never raises; an entry
+        ``version_xarray``, ``version_h5netcdf``, ``version_netcdf4``.  Never raises; an entry
         that cannot be determined is ``"unknown"``.
     """
     return {
@@ -141,6 +150,7 @@ def provenance() -> dict[str, str]:
         "version_scipy": _distribution_version("scipy"),
         "version_xarray": _distribution_version("xarray"),
         "version_h5netcdf": _distribution_version("h5netcdf"),
+        "version_netcdf4": _distribution_version("netCDF4"),
     }
 
 
@@ -434,8 +444,8 @@ def write_dataset(
 ) -> Path:
     """Write ``ds`` atomically as a netCDF4 file with its configuration and provenance.
 
-    The checks run before anything touches the disk; the file is written
-    with ``engine="h5netcdf"`` to a temporary file next to ``path``, fsynced
+    The checks run before anything touches the disk; the file is encoded
+    (:func:`_encoded_bytes`) and written to a temporary file next to ``path``, fsynced
     and renamed over ``path`` (see :func:`atomic_path`).  On any error no
     file is left at ``path`` when there was none, and a previous file there
     is left untouched.
@@ -494,13 +504,15 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
     with _local_locks():
         # the dataset a reader decodes, by xarray's own coders without HDF5 (h5netcdf costs
         # about 10 ms a variable to decode, as much again as to encode); the checksum of its
-        # values is then written with the file, which is encoded once
+        # values is then written with the file, which is encoded once, by the netCDF-C library
+        # (netCDF4): 5-6x faster than h5netcdf on a reaching result of 58 variables (0.05 against
+        # 0.26-0.32 s), the larger part of a small sweep point's time (benchmarks/README.md)
         decoded = _as_read(prepared) if _decodes_in_memory(prepared) else None
         if decoded is not None:
             checksum = data_checksum(decoded)
-            encoded = prepared.assign_attrs({CHECKSUM_ATTR: checksum}).to_netcdf(engine="h5netcdf")
+            encoded = _encoded_bytes(prepared.assign_attrs({CHECKSUM_ATTR: checksum}))
             decoded.attrs[CHECKSUM_ATTR] = checksum
-            return bytes(encoded), decoded
+            return encoded, decoded
         # the checksum of the values as a reader decodes them (declared fill values become NaN),
         # added to the encoded file in place: encoding again would double the cost
         buffer = io.BytesIO(prepared.to_netcdf(engine="h5netcdf"))
@@ -511,6 +523,24 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
             encoded_file.attrs[CHECKSUM_ATTR] = checksum
     decoded.attrs[CHECKSUM_ATTR] = checksum
     return buffer.getvalue(), decoded
+
+
+def _encoded_bytes(prepared: xr.Dataset) -> bytes:
+    """``prepared`` as the bytes of a netCDF4 file, encoded by the netCDF-C library (:data:`WRITER`).
+
+    netCDF-C writes into a scratch file of the system's temporary folder, read back whole: in
+    memory (``to_netcdf()`` without a path) it does not record the variables' creation order,
+    and a reader would list them alphabetically. Where that fails (no room in the temporary
+    folder, no netCDF4 package) h5netcdf encodes in memory, as before (slower, same dataset)."""
+    try:
+        # netCDF-C is not thread-safe, and xarray does not keep two threads out of it
+        # (tests/test_errors.py: two writers at once crashed the interpreter)
+        with _NETCDF_C, tempfile.TemporaryDirectory(prefix="octoarm-encode-") as scratch:
+            path = Path(scratch) / "result.nc"
+            prepared.to_netcdf(path, engine=WRITER)
+            return path.read_bytes()
+    except Exception:  # noqa: BLE001 - the fallback below raises what is really wrong
+        return bytes(prepared.to_netcdf(engine="h5netcdf"))
 
 
 #: Encoding keys a variable may carry for :func:`_as_read` to decode it in memory, with the
