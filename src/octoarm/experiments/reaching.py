@@ -164,8 +164,11 @@ def probed_dataset(
     ds = stiffness_dataset(params, field, coords, sites, dim=dim)
     alt_load = model.static_variants[1]
     alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), coords, sites, dim=dim)
+    # one assignment, not one per variable: each aligns the whole dataset (a small sweep
+    # point's dataset took about a fifth of its time that way)
+    ds = ds.assign({f"{name}_alt": alt[name].variable.copy(data=alt[name].values)
+                    for name in alt_names})
     for name in alt_names:
-        ds[f"{name}_alt"] = alt[name]
         ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
     ds.attrs.update(
         probe_force_n=float(probe.force_n),
@@ -229,31 +232,34 @@ def reaching_dataset(params: ArmParams, model: OctopusArmModel, traj: Trajectory
     )
     has = np.asarray(bend.has_bend)
     bend_site = np.where(has, np.asarray(bend.boundary) - 1, NO_BEND_SITE)
-    ds["has_bend"] = ("time", has.astype(np.int8), {
-        "long_name": "whether the arm has a bend point", "flag_values": np.array([0, 1], np.int8),
-        "flag_meanings": "no_bend bend"})
-    ds["bend_site"] = ("time", bend_site.astype(np.int64), {
-        "units": "1", "long_name": "probe site of the bend point (missing where has_bend is 0)",
-        "_FillValue": NO_BEND_SITE})
-    ds["bend_arc_position"] = ("time", np.where(has, np.asarray(bend.arc_position), np.nan), {
-        "units": "m", "long_name": "rest arc position of the bend point (NaN where has_bend is 0)",
-        "_FillValue": np.nan})
-    ds["bend_max_turn"] = ("time", np.asarray(bend.max_turn_deg), {"units": "degree"})
-    ds["positions"] = (("time", "boundary", "side", "component"), np.asarray(traj.positions), {"units": "m"})
-    ds["velocities"] = (
-        ("time", "boundary", "side", "component"), np.asarray(traj.velocities), {"units": "m/s"}
-    )
-    ds["activations"] = (("time", "muscle"), np.asarray(traj.activations), {"units": "1"})
-    ds["segment_activation"] = (
-        ("time", "segment"), segment_activation(traj.activations, params.n_segments), {"units": "1"}
-    )
-    ds["site_activation"] = (("time", "site"), site_activation(params, traj.activations), {"units": "1"})
-    ds["area_relative_error"] = (("time", "segment"), np.asarray(traj.area_relative_error), {"units": "1"})
-    # the exact point impedance (3x3 K, B, inertia) of every site: issue 17
-    ds = ds.assign(impedance_variables(
-        params, ArmState(jnp.asarray(traj.positions), jnp.asarray(traj.velocities)),
-        jnp.asarray(traj.activations), sites))
-    ds = ds.assign_coords(side=["ventral", "dorsal"])
+    motion = ("time", "boundary", "side", "component")
+    ds = ds.assign({  # one assignment (see probed_dataset)
+        "has_bend": ("time", has.astype(np.int8), {
+            "long_name": "whether the arm has a bend point",
+            "flag_values": np.array([0, 1], np.int8), "flag_meanings": "no_bend bend"}),
+        "bend_site": ("time", bend_site.astype(np.int64), {
+            "units": "1", "long_name": "probe site of the bend point (missing where has_bend is 0)",
+            "_FillValue": NO_BEND_SITE}),
+        "bend_arc_position": ("time", np.where(has, np.asarray(bend.arc_position), np.nan), {
+            "units": "m",
+            "long_name": "rest arc position of the bend point (NaN where has_bend is 0)",
+            "_FillValue": np.nan}),
+        "bend_max_turn": ("time", np.asarray(bend.max_turn_deg), {"units": "degree"}),
+        "positions": (motion, np.asarray(traj.positions), {"units": "m"}),
+        "velocities": (motion, np.asarray(traj.velocities), {"units": "m/s"}),
+        "activations": (("time", "muscle"), np.asarray(traj.activations), {"units": "1"}),
+        "segment_activation": (("time", "segment"),
+                               segment_activation(traj.activations, params.n_segments),
+                               {"units": "1"}),
+        "site_activation": (("time", "site"), site_activation(params, traj.activations),
+                            {"units": "1"}),
+        "area_relative_error": (("time", "segment"), np.asarray(traj.area_relative_error),
+                                {"units": "1"}),
+        # the exact point impedance (3x3 K, B, inertia) of every site: issue 17
+        **impedance_variables(
+            params, ArmState(jnp.asarray(traj.positions), jnp.asarray(traj.velocities)),
+            jnp.asarray(traj.activations), sites),
+    }).assign_coords(side=["ventral", "dorsal"])
     ds.attrs.update(
         simulation_accepted_steps=int(traj.n_accepted_steps),
         simulation_rejected_steps=int(traj.n_rejected_steps),

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import functools
 import hashlib
 import importlib.metadata
 import io
@@ -118,6 +119,7 @@ def _git_revision() -> str:
     return revision
 
 
+@functools.cache  # the package this process imported (each lookup reads the metadata: ~1 ms)
 def _distribution_version(name: str) -> str:
     """Installed version of distribution ``name``, or ``"unknown"``; never raises."""
     try:
