@@ -17,9 +17,11 @@ combined dataset written; no figures). Modes, all in this one run:
 4. cluster + batch: 2 batches of 8 on the 2 workers (``--batch 8``);
 5. cluster, 1 XLA thread: mode 2 with each worker's XLA capped at one CPU thread.
 
-Each mode's timed sweep runs ``--rounds`` times (default 3) after its warm-up, and the median
-round is reported (the first round after a warm-up on the cluster ran 5-20 % slower than the
-next on the quiet machine).
+After every mode's warm-up, the timed sweeps of modes 1-4 run in turns (serial, batch, cluster,
+cluster + batch, then again), ``--rounds`` times each (default 5), and each mode's median round
+is reported: the same sweep's wall time drifted by up to 25 % over a few minutes on the idle
+machine, and taking the modes in turns spreads that drift over all of them instead of charging
+it to the mode whose block it fell in. Mode 5 runs its rounds after, on its own cluster.
 
 This process is set up as ``octoarm sweep`` sets up its own: 64-bit floats and one CPU device
 per core, over which the serial and batched modes split their probe times, batched runs and
@@ -76,29 +78,35 @@ def load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def timed(label, sweep, warm, folder: Path, executor=None, batch_size=None, rounds=3):
-    """Warm up on ``warm``, then time ``sweep`` ``rounds`` times (each into a fresh folder, every
-    point computed); the row holds the median round. Returns the row and the last dataset."""
-    load_before = load()
+def warm_up(label, warm, folder: Path, executor=None, batch_size=None) -> float:
+    """Run the warm-up sweep ``warm`` of a mode (its compilation); its seconds."""
     t0 = time.perf_counter()
     run_sweep(warm, folder / f"{label}-warm", executor, progress=False, figures=False,
               batch_size=batch_size)
-    warm_s = time.perf_counter() - t0
-    walls = []
-    for k in range(rounds):
-        t0 = time.perf_counter()
-        result = run_sweep(sweep, folder / f"{label}-{k}", executor, progress=False,
-                           figures=False, batch_size=batch_size)
-        walls.append(time.perf_counter() - t0)
-        assert result.summary["computed"] == len(sweep.points), result.summary
+    return time.perf_counter() - t0
+
+
+def timed_round(label, sweep, folder: Path, k: int, executor=None, batch_size=None):
+    """Time round ``k`` of ``sweep`` in a mode (into a fresh folder, every point computed);
+    ``(seconds, the combined dataset's path)``."""
+    t0 = time.perf_counter()
+    result = run_sweep(sweep, folder / f"{label}-{k}", executor, progress=False, figures=False,
+                       batch_size=batch_size)
+    wall = time.perf_counter() - t0
+    assert result.summary["computed"] == len(sweep.points), result.summary
+    return wall, result.dataset_path
+
+
+def row_of(label, n_points: int, walls, warm_s: float, load_before: str) -> dict:
+    """A mode's row: the median of its rounds, points per minute, warm-up, load; printed."""
     wall = float(np.median(walls))
-    row = {"mode": label, "points": len(sweep.points), "wall_s": wall,
-           "round_walls_s": walls, "points_per_minute": 60.0 * len(sweep.points) / wall,
+    row = {"mode": label, "points": n_points, "wall_s": wall,
+           "round_walls_s": list(walls), "points_per_minute": 60.0 * n_points / wall,
            "warm_up_s": warm_s, "load_before": load_before, "load_after": load()}
-    print(f"{label}: {wall:.1f} s median of {rounds} ({', '.join(f'{w:.1f}' for w in walls)}; "
-          f"{row['points_per_minute']:.1f} points/min), warm-up {warm_s:.1f} s; load "
-          f"{row['load_before']} -> {row['load_after']}", flush=True)
-    return row, result.dataset_path
+    print(f"{label}: {wall:.2f} s median of {len(walls)} "
+          f"({', '.join(f'{w:.2f}' for w in walls)}; {row['points_per_minute']:.1f} points/min), "
+          f"warm-up {warm_s:.1f} s; load {row['load_before']} -> {row['load_after']}", flush=True)
+    return row
 
 
 def one_thread_client(cache: Path):
@@ -120,8 +128,8 @@ def main():
     parser.add_argument("--duration", type=float, default=0.2, help="reach duration, s")
     parser.add_argument("--no-cluster-batch", action="store_true",
                         help="skip mode 4 (2 batches of 8 on the cluster)")
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="timed sweeps per mode after its warm-up; the median is reported")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="timed sweeps per mode, the modes in turns; the median is reported")
     args = parser.parse_args()
     print(f"octoarm {octoarm.__version__}, jax {jax.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores; load average {load()}", flush=True)
@@ -137,24 +145,29 @@ def main():
     rows, paths = [], {}
     try:
         n = args.rounds
-        row, paths["serial"] = timed("serial", sweep, warm, folder, rounds=n)
-        rows.append(row)
-        row, paths["batch"] = timed("batch", sweep, warm, folder, batch_size=16, rounds=n)
-        rows.append(row)
         from octoarm.sweeps.cluster import close, local_client
 
+        load_before = load()
         t0 = time.perf_counter()
         client = local_client(2, compile_cache=cache)
         start_s = time.perf_counter() - t0
         try:
             executor = client.get_executor()
-            row, paths["cluster"] = timed("cluster", sweep, warm, folder, executor, rounds=n)
-            row["cluster_start_s"] = start_s
-            rows.append(row)
+            modes = [("serial", None, None), ("batch", None, 16), ("cluster", executor, None)]
             if not args.no_cluster_batch:
-                row, paths["cluster+batch"] = timed("cluster+batch", sweep, warm, folder,
-                                                    executor, batch_size=8, rounds=n)
-                rows.append(row)
+                modes.append(("cluster+batch", executor, 8))
+            warm_s = {label: warm_up(label, warm, folder, ex, bs) for label, ex, bs in modes}
+            print("warm-ups: " + ", ".join(f"{k} {v:.1f} s" for k, v in warm_s.items()),
+                  flush=True)
+            walls = {label: [] for label, _, _ in modes}
+            for k in range(n):  # the modes in turns (module docstring)
+                for label, ex, bs in modes:
+                    wall, paths[label] = timed_round(label, sweep, folder, k, ex, bs)
+                    walls[label].append(wall)
+            for label, _, _ in modes:
+                rows.append(row_of(label, len(sweep.points), walls[label], warm_s[label],
+                                   load_before))
+            rows[2]["cluster_start_s"] = start_s
         finally:
             close(client)
         # 5. the cluster with XLA capped at one thread per worker (OctoarmWorkerSetup's
@@ -162,9 +175,14 @@ def main():
         # of another rounding of K than the serial sweep's (cluster.py's docstring)
         client = one_thread_client(cache)
         try:
-            row, paths["cluster, 1 XLA thread"] = timed(
-                "cluster, 1 XLA thread", sweep, warm, folder, client.get_executor(), rounds=n)
-            rows.append(row)
+            label, load_before = "cluster, 1 XLA thread", load()
+            ex = client.get_executor()
+            warm_s = warm_up(label, warm, folder, ex)
+            walls = []
+            for k in range(n):
+                wall, paths[label] = timed_round(label, sweep, folder, k, ex)
+                walls.append(wall)
+            rows.append(row_of(label, len(sweep.points), walls, warm_s, load_before))
         finally:
             close(client)
         ref = xr.open_dataset(paths["serial"], engine="h5netcdf").load()
@@ -177,11 +195,16 @@ def main():
     serial = rows[0]["points_per_minute"]
     for row in rows:
         row["ratio_to_serial"] = row["points_per_minute"] / serial
-    print("\n| mode | wall (s) | points/min | ratio to serial | warm-up (s) | K vs serial | load before -> after |")
-    print("|---|---|---|---|---|---|---|")
+        # the serial round and this mode's round of the same turn, one after the other
+        row["ratio_to_serial_per_round"] = [
+            s / w for s, w in zip(rows[0]["round_walls_s"], row["round_walls_s"])]
+    print("\n| mode | wall (s) | points/min | ratio to serial | ratio per round (median) | "
+          "warm-up (s) | K vs serial | load before -> after |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['mode']} | {r['wall_s']:.1f} | {r['points_per_minute']:.1f} | "
-              f"{r['ratio_to_serial']:.2f} | {r['warm_up_s']:.1f} | "
+        print(f"| {r['mode']} | {r['wall_s']:.2f} | {r['points_per_minute']:.1f} | "
+              f"{r['ratio_to_serial']:.2f} | {np.median(r['ratio_to_serial_per_round']):.2f} | "
+              f"{r['warm_up_s']:.1f} | "
               f"{r['K_max_relative_difference_to_serial']:.1e} | {r['load_before']} -> "
               f"{r['load_after']} |")
     out = Path(__file__).parent / "results"
