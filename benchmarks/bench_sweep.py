@@ -89,12 +89,18 @@ def warm_up(label, warm, folder: Path, executor=None, batch_size=None) -> float:
 def timed_round(label, sweep, folder: Path, k: int, executor=None, batch_size=None):
     """Time round ``k`` of ``sweep`` in a mode (into a fresh folder, every point computed);
     ``(seconds, the combined dataset's path)``."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = run_sweep(sweep, folder / f"{label}-{k}", executor, progress=False, figures=False,
                        batch_size=batch_size)
     wall = time.perf_counter() - t0
+    CORES_BUSY.setdefault(label, []).append((time.process_time() - c0) / wall)
     assert result.summary["computed"] == len(sweep.points), result.summary
     return wall, result.dataset_path
+
+
+#: Per mode and round: this process's CPU seconds over the round's wall seconds (the cores it
+#: kept busy; for a cluster mode only the client's share).
+CORES_BUSY: dict[str, list[float]] = {}
 
 
 def row_of(label, n_points: int, walls, warm_s: float, load_before: str) -> dict:
@@ -102,10 +108,12 @@ def row_of(label, n_points: int, walls, warm_s: float, load_before: str) -> dict
     wall = float(np.median(walls))
     row = {"mode": label, "points": n_points, "wall_s": wall,
            "round_walls_s": list(walls), "points_per_minute": 60.0 * n_points / wall,
-           "warm_up_s": warm_s, "load_before": load_before, "load_after": load()}
+           "warm_up_s": warm_s, "load_before": load_before, "load_after": load(),
+           "this_process_cores_busy": float(np.median(CORES_BUSY.get(label, [np.nan])))}
     print(f"{label}: {wall:.2f} s median of {len(walls)} "
           f"({', '.join(f'{w:.2f}' for w in walls)}; {row['points_per_minute']:.1f} points/min), "
-          f"warm-up {warm_s:.1f} s; load {row['load_before']} -> {row['load_after']}", flush=True)
+          f"warm-up {warm_s:.1f} s; this process kept {row['this_process_cores_busy']:.2f} "
+          f"cores busy; load {row['load_before']} -> {row['load_after']}", flush=True)
     return row
 
 
@@ -120,6 +128,33 @@ def one_thread_client(cache: Path):
     client = Client(cluster)
     client.register_plugin(OctoarmWorkerSetup(str(cache), single_thread=True))
     return client
+
+
+def encode_times(path: Path, repeats: int = 7) -> dict:
+    """Seconds to encode one point's result (``octoarm.io.netcdf._encode``: the checks, the
+    netCDF bytes and the dataset they decode to) with netCDF-C (the writer) and with h5netcdf
+    (its fallback, the writer before), in turns; the medians and their ratio."""
+    from octoarm.io import netcdf
+
+    ds = netcdf.read_dataset(path)
+    writer = netcdf.WRITER
+    times: dict[str, list[float]] = {"netcdf4": [], "h5netcdf": []}
+    try:
+        for _ in range(repeats):
+            for engine in times:
+                netcdf.WRITER = engine if engine == "netcdf4" else "no-such-engine"  # fallback
+                t0 = time.perf_counter()
+                netcdf._encode(ds, None, ())
+                times[engine].append(time.perf_counter() - t0)
+    finally:
+        netcdf.WRITER = writer
+    out = {f"{k}_s": float(np.median(v)) for k, v in times.items()}
+    out["variables"] = len(ds.variables)
+    out["ratio"] = out["h5netcdf_s"] / out["netcdf4_s"]
+    print(f"encoding one point's result ({out['variables']} variables): netCDF-C "
+          f"{out['netcdf4_s']:.3f} s, h5netcdf {out['h5netcdf_s']:.3f} s ({out['ratio']:.1f}x)",
+          flush=True)
+    return out
 
 
 def main():
@@ -190,6 +225,7 @@ def main():
             ds = xr.open_dataset(paths[row["mode"]], engine="h5netcdf").load()
             row["K_max_relative_difference_to_serial"] = float(
                 np.max(np.abs(ds["K"].values - ref["K"].values)) / np.max(np.abs(ref["K"].values)))
+        encode = encode_times(next((folder / "serial-0" / "points").glob("*/reaching.nc")))
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     serial = rows[0]["points_per_minute"]
@@ -210,7 +246,8 @@ def main():
     out = Path(__file__).parent / "results"
     out.mkdir(exist_ok=True)
     payload = {"segments": args.segments, "duration_s": args.duration,
-               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "rows": rows}
+               "machine": f"{platform.machine()}, {os.cpu_count()} cores", "rows": rows,
+               "encode_one_point": encode}
     (out / "sweep.json").write_text(json.dumps(payload, indent=2))
 
 
