@@ -250,7 +250,7 @@ def test_write_and_load_returns_exactly_what_reading_the_file_gives(tmp_path: Pa
 def test_the_netcdf_c_and_h5netcdf_encoders_write_the_same_dataset(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A result encoded by netCDF-C (the writer) reads back exactly as the h5netcdf encoding
-    it falls back to: values, attributes and the order of the variables."""
+    it falls back to: values, attributes and the order of the variables; by either reader."""
     import h5py
 
     from octoarm.io.results import read_result
@@ -268,6 +268,14 @@ def test_the_netcdf_c_and_h5netcdf_encoders_write_the_same_dataset(
     xr.testing.assert_identical(fast, slow)
     assert list(fast.variables) == list(slow.variables) == list(
         netcdf.write_and_load(ds, tmp_path / "again.nc", CONFIG).variables)
+    # and netCDF-C (read_result's reader) reads each file as h5netcdf (its fallback) does
+    for name in ("netcdf_c.nc", "h5netcdf.nc"):
+        monkeypatch.setattr(netcdf, "READER", "netcdf4")
+        by_netcdf_c = read_result(tmp_path / name)
+        monkeypatch.setattr(netcdf, "READER", "no-such-engine")
+        by_h5netcdf = read_result(tmp_path / name)
+        xr.testing.assert_identical(by_netcdf_c, by_h5netcdf)
+        assert list(by_netcdf_c.variables) == list(by_h5netcdf.variables)
 
 
 def test_every_file_gets_the_cf_global_attributes(tmp_path: Path) -> None:

@@ -60,11 +60,13 @@ def _kill_a_busy_worker(client, killed):
     while time.monotonic() < deadline:
         busy = [w for w, tasks in client.processing().items() if tasks]
         if busy:
-            time.sleep(0.5)  # into the point (its compilation or its run)
-            killed.append((busy[0], client.processing().get(busy[0], ())))
-            os.kill(pids[busy[0]], signal.SIGKILL)
-            return
-        time.sleep(0.05)
+            time.sleep(0.1)  # into the point (its compilation or its run), if it is still on
+            tasks = client.processing().get(busy[0], ())
+            if tasks:
+                killed.append((busy[0], tasks))
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                return
+        time.sleep(0.02)
 
 
 @pytest.fixture

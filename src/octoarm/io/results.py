@@ -27,7 +27,7 @@ from pathlib import Path
 import xarray as xr
 
 from octoarm.io.errors import OutputError, ResultError, output_error
-from octoarm.io.netcdf import CHECKSUM_ATTR, TMP_MARK, data_checksum
+from octoarm.io.netcdf import CHECKSUM_ATTR, TMP_MARK, data_checksum, load_whole
 
 log = logging.getLogger(__name__)
 
@@ -123,8 +123,8 @@ def read_result(path: str | os.PathLike[str], *, variables: Iterable[str] = (),
     if path.is_dir():
         raise ResultError(f"{path} is a folder, not a result file (.nc){tail}")
     try:
-        _read_every_object(path)  # h5py first: a damaged file is never handed to h5netcdf
-        ds = xr.load_dataset(path, engine="h5netcdf")
+        _read_every_object(path)  # h5py first: a damaged file is never handed to a reader
+        ds = load_whole(path)
     except Exception as error:  # h5py raises OSError, KeyError, ValueError, RuntimeError...
         if isinstance(error, PermissionError):
             raise PermissionError(f"{path}: permission denied; make it readable") from None

@@ -71,7 +71,7 @@ def point_data(ds: xr.Dataset, quantities: tuple[str, ...] | list[str]) -> xr.Da
 def _point_dataset(sweep: Sweep, point: Point, out: Path,
                    given: Mapping[int, xr.Dataset]) -> tuple[xr.Dataset | None, str]:
     """A point's kept variables (None if it failed) and its error message."""
-    from octoarm.io.netcdf import read_dataset
+    from octoarm.io.results import read_result
 
     if point.index in given:
         ds = given[point.index]
@@ -83,7 +83,7 @@ def _point_dataset(sweep: Sweep, point: Point, out: Path,
             return None, "not run"
         if record.get("status") == FAILED:
             return None, record.get("error") or "failed"
-        ds = read_dataset(folder / record["result"])
+        ds = read_result(folder / record["result"])  # checked, then read by netCDF-C
     names = _kept_names(ds, sweep.quantities)
     missing = [q for q in names if q not in ds.data_vars]
     if missing:
