@@ -157,6 +157,31 @@ def encode_times(path: Path, repeats: int = 7) -> dict:
     return out
 
 
+def rerun_times(sweep, folder: Path, repeats: int = 5) -> dict:
+    """Seconds to rerun the finished sweep in ``folder`` (nothing computed: every point's result
+    checked and read back, combined and written), its results read by netCDF-C (the reader)
+    and by h5netcdf (its fallback, the reader before), in turns; the medians and their ratio."""
+    from octoarm.io import netcdf
+
+    reader = netcdf.READER
+    times: dict[str, list[float]] = {"netcdf4": [], "h5netcdf": []}
+    try:
+        for _ in range(repeats):
+            for engine in times:
+                netcdf.READER = engine if engine == "netcdf4" else "no-such-engine"  # fallback
+                t0 = time.perf_counter()
+                result = run_sweep(sweep, folder, progress=False, figures=False)
+                times[engine].append(time.perf_counter() - t0)
+                assert result.submitted == 0, result.summary
+    finally:
+        netcdf.READER = reader
+    out = {f"{k}_s": float(np.median(v)) for k, v in times.items()}
+    out["ratio"] = out["h5netcdf_s"] / out["netcdf4_s"]
+    print(f"rerunning the finished sweep (nothing computed): netCDF-C {out['netcdf4_s']:.2f} s, "
+          f"h5netcdf {out['h5netcdf_s']:.2f} s ({out['ratio']:.1f}x)", flush=True)
+    return out
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--segments", type=int, default=3, help="arm segments (default 3)")
@@ -226,6 +251,7 @@ def main():
             row["K_max_relative_difference_to_serial"] = float(
                 np.max(np.abs(ds["K"].values - ref["K"].values)) / np.max(np.abs(ref["K"].values)))
         encode = encode_times(next((folder / "serial-0" / "points").glob("*/reaching.nc")))
+        rerun = rerun_times(sweep, folder / "serial-0")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     serial = rows[0]["points_per_minute"]
@@ -247,7 +273,7 @@ def main():
     out.mkdir(exist_ok=True)
     payload = {"segments": args.segments, "duration_s": args.duration,
                "machine": f"{platform.machine()}, {os.cpu_count()} cores", "rows": rows,
-               "encode_one_point": encode}
+               "encode_one_point": encode, "rerun_finished_sweep": rerun}
     (out / "sweep.json").write_text(json.dumps(payload, indent=2))
 
 
