@@ -4,7 +4,9 @@ Every result of octoarm is an :class:`xarray.Dataset` written as one netCDF4
 file, encoded by the netCDF-C library (xarray's ``engine="netcdf4"``; h5netcdf where that
 fails). :func:`read_dataset` reads with ``engine="h5netcdf"``;
 :func:`octoarm.io.results.read_result` checks every HDF5 object with h5py, then loads with
-netCDF-C (:func:`load_whole`). Either engine reads the files.  Writing is atomic (DESIGN.md, "Results on
+netCDF-C (:func:`load_whole`). Either engine reads the files.
+
+Writing is atomic (DESIGN.md, "Results on
 disk"; STYLE.md, "Packaging and tooling"): the file is written to a
 temporary file in the destination directory, flushed to disk with
 ``fsync`` and moved into place with :func:`os.replace`, so a reader sees
@@ -512,8 +514,9 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
         # the dataset a reader decodes, by xarray's own coders without HDF5 (h5netcdf costs
         # about 10 ms a variable to decode, as much again as to encode); the checksum of its
         # values is then written with the file, which is encoded once, by the netCDF-C library
-        # (netCDF4): 5-6x faster than h5netcdf on a reaching result of 58 variables (0.05 against
-        # 0.26-0.32 s), the larger part of a small sweep point's time (benchmarks/README.md)
+        # (netCDF4): this whole encoding 4x faster than with h5netcdf on a reaching result of 58
+        # variables (0.06-0.08 against 0.22-0.35 s, benchmarks/bench_sweep.py), which was the
+        # larger part of a small sweep point's time
         decoded = _as_read(prepared) if _decodes_in_memory(prepared) else None
         if decoded is not None:
             checksum = data_checksum(decoded)
@@ -533,7 +536,7 @@ def _encode(ds: xr.Dataset, config: Mapping[str, Any] | None,
 
 
 def _encoded_bytes(prepared: xr.Dataset) -> bytes:
-    """``prepared`` as the bytes of a netCDF4 file, encoded by the netCDF-C library (:data:`WRITER`).
+    """``prepared`` as the bytes of a netCDF4 file, encoded by netCDF-C (:data:`WRITER`).
 
     netCDF-C writes into a scratch file of the system's temporary folder, read back whole: in
     memory (``to_netcdf()`` without a path) it does not record the variables' creation order,
@@ -663,9 +666,10 @@ def _index_coordinates_first(ds: xr.Dataset) -> xr.Dataset:
 
 def load_whole(path: str | os.PathLike[str]) -> xr.Dataset:
     """Load a netCDF4 file into memory with netCDF-C (:data:`READER`; 8x faster than h5netcdf on
-    a reaching result: 0.023 against 0.186 s), h5netcdf where that fails. For files checked
-    first (:func:`octoarm.io.results.read_result` reads every HDF5 object with h5py): a damaged
-    file may crash a reader instead of raising."""
+    a reaching result: 0.023 against 0.186 s), h5netcdf where that fails.
+
+    Only for files checked first, as :func:`octoarm.io.results.read_result` checks them (every
+    HDF5 object read with h5py): on a damaged file a reader may crash instead of raising."""
     try:
         with _NETCDF_C:  # netCDF-C is not thread-safe (see _encoded_bytes)
             return xr.load_dataset(Path(path), engine=READER)
