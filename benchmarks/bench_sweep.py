@@ -130,27 +130,36 @@ def one_thread_client(cache: Path):
     return client
 
 
-def encode_times(path: Path, repeats: int = 7) -> dict:
-    """Seconds to encode one point's result (``octoarm.io.netcdf._encode``: the checks, the
-    netCDF bytes and the dataset they decode to) with netCDF-C (the writer) and with h5netcdf
-    (its fallback, the writer before), in turns; the medians and their ratio."""
+def in_turns(attr: str, run, repeats: int) -> dict[str, float]:
+    """Median seconds of ``run()`` with ``octoarm.io.netcdf``'s engine ``attr`` (``WRITER`` or
+    ``READER``) netCDF-C, and with it unknown so that h5netcdf (the fallback, the engine
+    before) does the work, in turns; the two medians and their ratio."""
     from octoarm.io import netcdf
 
-    ds = netcdf.read_dataset(path)
-    writer = netcdf.WRITER
+    chosen = getattr(netcdf, attr)
     times: dict[str, list[float]] = {"netcdf4": [], "h5netcdf": []}
     try:
         for _ in range(repeats):
             for engine in times:
-                netcdf.WRITER = engine if engine == "netcdf4" else "no-such-engine"  # fallback
+                setattr(netcdf, attr, engine if engine == "netcdf4" else "no-such-engine")
                 t0 = time.perf_counter()
-                netcdf._encode(ds, None, ())
+                run()
                 times[engine].append(time.perf_counter() - t0)
     finally:
-        netcdf.WRITER = writer
+        setattr(netcdf, attr, chosen)
     out = {f"{k}_s": float(np.median(v)) for k, v in times.items()}
-    out["variables"] = len(ds.variables)
     out["ratio"] = out["h5netcdf_s"] / out["netcdf4_s"]
+    return out
+
+
+def encode_times(path: Path, repeats: int = 7) -> dict:
+    """Seconds to encode one point's result (``octoarm.io.netcdf._encode``: the checks, the
+    netCDF bytes and the dataset they decode to) by netCDF-C and by h5netcdf (:func:`in_turns`)."""
+    from octoarm.io import netcdf
+
+    ds = netcdf.read_dataset(path)
+    out = in_turns("WRITER", lambda: netcdf._encode(ds, None, ()), repeats)
+    out["variables"] = len(ds.variables)
     print(f"encoding one point's result ({out['variables']} variables): netCDF-C "
           f"{out['netcdf4_s']:.3f} s, h5netcdf {out['h5netcdf_s']:.3f} s ({out['ratio']:.1f}x)",
           flush=True)
@@ -159,24 +168,14 @@ def encode_times(path: Path, repeats: int = 7) -> dict:
 
 def rerun_times(sweep, folder: Path, repeats: int = 5) -> dict:
     """Seconds to rerun the finished sweep in ``folder`` (nothing computed: every point's result
-    checked and read back, combined and written), its results read by netCDF-C (the reader)
-    and by h5netcdf (its fallback, the reader before), in turns; the medians and their ratio."""
-    from octoarm.io import netcdf
+    checked and read back, combined and written), its results read by netCDF-C and by h5netcdf
+    (:func:`in_turns`)."""
 
-    reader = netcdf.READER
-    times: dict[str, list[float]] = {"netcdf4": [], "h5netcdf": []}
-    try:
-        for _ in range(repeats):
-            for engine in times:
-                netcdf.READER = engine if engine == "netcdf4" else "no-such-engine"  # fallback
-                t0 = time.perf_counter()
-                result = run_sweep(sweep, folder, progress=False, figures=False)
-                times[engine].append(time.perf_counter() - t0)
-                assert result.submitted == 0, result.summary
-    finally:
-        netcdf.READER = reader
-    out = {f"{k}_s": float(np.median(v)) for k, v in times.items()}
-    out["ratio"] = out["h5netcdf_s"] / out["netcdf4_s"]
+    def rerun():
+        result = run_sweep(sweep, folder, progress=False, figures=False)
+        assert result.submitted == 0, result.summary
+
+    out = in_turns("READER", rerun, repeats)
     print(f"rerunning the finished sweep (nothing computed): netCDF-C {out['netcdf4_s']:.2f} s, "
           f"h5netcdf {out['h5netcdf_s']:.2f} s ({out['ratio']:.1f}x)", flush=True)
     return out

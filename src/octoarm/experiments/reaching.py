@@ -166,10 +166,8 @@ def probed_dataset(
     alt = stiffness_dataset(params, stiffness_field(field.probes, variant=1), coords, sites, dim=dim)
     # one assignment, not one per variable: each aligns the whole dataset (a small sweep
     # point's dataset took about a fifth of its time that way)
-    ds = ds.assign({f"{name}_alt": alt[name].variable.copy(data=alt[name].values)
-                    for name in alt_names})
-    for name in alt_names:
-        ds[f"{name}_alt"].attrs["static_pressure_load"] = alt_load.value
+    ds = ds.assign({f"{name}_alt": xr.Variable(alt[name].dims, alt[name].values, {
+        **alt[name].attrs, "static_pressure_load": alt_load.value}) for name in alt_names})
     ds.attrs.update(
         probe_force_n=float(probe.force_n),
         probe_interval_s=float(probe.interval_s),
