@@ -127,11 +127,14 @@ def configure_process(compile_cache: str | os.PathLike[str] | None = None, *,
 
 __all__ = [
     "COMPILE_CACHE_MIN_S",
+    "RUN_FEW_TIMES",
+    "XLA_OPTIONS",
     "Float64Required",
     "configure_process",
     "default_compile_cache",
     "enable_compile_cache",
     "enable_x64",
+    "kernel",
     "require_x64",
     "use_all_cpu_cores",
     "usable_cores",
@@ -139,10 +142,58 @@ __all__ = [
 ]
 
 
+#: XLA options of every compiled kernel of octoarm (:func:`kernel`): XLA CPU's loop emitters
+#: instead of its MLIR fusion emitters (``xla_cpu_use_fusion_emitters``). On the arm's kernels
+#: the fusion emitters cost 1.5-2x more compilation and run no faster: the reaching
+#: simulation kernel 2.4-3.1 s against 3.7-5.1 s, the reaching probe kernel 4.1-4.9 s against
+#: 6.6-7.3 s, a step attempt of the default reach 285-297 against 284-313 us (2-core machine,
+#: ``benchmarks/compile_options.py``). The arithmetic is the same to rounding: the default
+#: reach agrees to 1e-12 m over its first 0.15 s, before the reach amplifies rounding
+#: (docs/model.md, "How sensitive the reach is"). Ignored off the CPU.
+XLA_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False}
+
 #: XLA options of the kernels a study calls a few times, whose compilation costs more than
-#: their runs (the impedance and the relaxed and instantaneous limits of one state): LLVM's
-#: optimisation off. The reaching study's impedance at 102 times took 4.5 s with its
-#: compilation instead of 7.8 s, its runs 0.98 s instead of 0.75 s (2-core machine;
-#: ``benchmarks/compile_profile.py`` gives every kernel's compile time). Only for kernels whose
-#: callers run on the host: JAX refuses compiler options on a jit nested in another.
-RUN_FEW_TIMES: dict = {"xla_backend_optimization_level": 0}
+#: their runs (the impedance and the relaxed and instantaneous limits of one state):
+#: :data:`XLA_OPTIONS` and LLVM's optimisation off. The reaching study's impedance at 102
+#: times took 4.5 s with its compilation instead of 7.8 s, its runs 0.98 s instead of 0.75 s
+#: (2-core machine; ``benchmarks/compile_profile.py`` gives every kernel's compile time).
+RUN_FEW_TIMES: dict = {**XLA_OPTIONS, "xla_backend_optimization_level": 0}
+
+
+def _staging() -> bool:
+    """Whether JAX is tracing into another compiled function or a control-flow body now."""
+    try:
+        from jax._src import core  # the one test JAX has; absent, nested calls take no options
+    except ImportError:  # pragma: no cover
+        return True
+    clean = getattr(core, "trace_state_clean", None)
+    return True if clean is None else not clean()
+
+
+def kernel(fn=None, /, *, few_times: bool = False, options: dict | None = None,
+           jit=None, **jit_kwargs):
+    """``equinox.filter_jit`` (or ``jit``, e.g. ``jax.jit``) of ``fn`` with octoarm's XLA options.
+
+    :data:`XLA_OPTIONS`, with ``few_times`` :data:`RUN_FEW_TIMES`, then ``options`` over them.
+    JAX takes compiler options only on a top-level call: called while another function is
+    traced (inside a ``jax.jit``, a ``lax.scan`` body), the kernel is the same jit without
+    them, compiled as part of the caller. Usable as ``@kernel`` or ``@kernel(few_times=True)``.
+    """
+    if fn is None:
+        return lambda f: kernel(f, few_times=few_times, options=options, jit=jit, **jit_kwargs)
+    import functools
+
+    if jit is None:
+        import equinox as eqx
+
+        jit = eqx.filter_jit
+    compiler_options = {**(RUN_FEW_TIMES if few_times else XLA_OPTIONS), **(options or {})}
+    top = jit(fn, compiler_options=compiler_options, **jit_kwargs)
+    nested = jit(fn, **jit_kwargs)
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        return (nested if _staging() else top)(*args, **kwargs)
+
+    call.top_level = top  # type: ignore[attr-defined]
+    return call

@@ -37,12 +37,12 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from octoarm.runtime import kernel
 from octoarm.experiments.common import (
     AbstractStudy,
     Comparison,
@@ -149,7 +149,7 @@ def predict_all(params: ArmParams, positions, activation, mapping: dict):
     return springs, k_seg, sp.site_stiffness(k_seg, mapping["chain"], mapping["site_force"])
 
 
-@eqx.filter_jit
+@kernel(few_times=True)  # once per study
 def _all_predictions(params: ArmParams, positions, activation):
     """The default mapping's springs, k_xx (models, N), equilibrium l_x (N) and the site
     predictions of every alternative (alternatives, models, N): one compilation."""

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration
 from octoarm.model.jacobian import acceleration_jacobian
@@ -60,7 +60,7 @@ class Equilibrium(eqx.Module):
     iterations: int
 
 
-@eqx.filter_jit
+@kernel(few_times=True)  # tens of calls per equilibrium, each ~1 ms
 def _newton_step(params: ArmParams, pos, activation, max_step_m):
     """One damped Newton step on acc(q, 0) = 0 over the free nodes (boundaries 1..N)."""
     shape = pos.shape
@@ -130,7 +130,7 @@ def solve_equilibrium(
     return Equilibrium(pos, res, area, it)
 
 
-@eqx.filter_jit
+@kernel(few_times=True)  # once per equilibrium
 def _rest_jacobian(params: ArmParams, pos, activation):
     return acceleration_jacobian(params, pos, jnp.zeros_like(pos), activation, None)
 

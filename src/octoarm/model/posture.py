@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.runtime import kernel
 from octoarm.model import geometry
 from octoarm.model.forces import _pressure_solve
 from octoarm.model.layout import DORSAL, VENTRAL
@@ -59,7 +60,7 @@ def _rotate(points, angle_rad):
     return points @ r.T
 
 
-@eqx.filter_jit
+@kernel
 def _newton_projection_step(params: ArmParams, pos):
     """One mass-weighted Newton step towards A(q) = A_0; returns (new positions, max relative area error)."""
     grads = geometry.corner_area_gradients(pos)

@@ -26,11 +26,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from octoarm.runtime import kernel
 from octoarm.batching import apply_in_chunks
 from octoarm.model.jacobian import acceleration_jacobian
 from octoarm.sim.simulate import POSITION_ATOL_M, VELOCITY_ATOL_M_S
@@ -105,7 +105,7 @@ def _free_dofs(params) -> np.ndarray:
     return np.concatenate([pos, pos + movable.size])
 
 
-@eqx.filter_jit
+@kernel
 def _propagators(params, q, v, a, dt, ext, free, w):
     """The batched propagators and scaled Jacobians (one compilation per arm size and chunk)."""
     n = q.shape[-3] * 4

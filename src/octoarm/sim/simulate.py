@@ -28,7 +28,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from octoarm.progress import ProgressBar
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.batching import apply_in_chunks, stack, take, time_sharding
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
@@ -95,10 +95,10 @@ def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control
 
 
 #: Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive).
-advance = eqx.filter_jit(_advance)
+advance = kernel(_advance)
 
 
-@eqx.filter_jit
+@kernel
 def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
                   control: StepControl):
     """:func:`advance` of B runs at once: every argument but ``external`` has a leading axis B.
@@ -111,7 +111,7 @@ def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
         params, schedule, external, t0, y0, targets, h0, control)
 
 
-@eqx.filter_jit
+@kernel
 def advance_batch_split(params: ArmParams, schedule, external, t0, y0, targets, h0,
                         control: StepControl):
     """:func:`advance_batch` with the B runs split over the CPU devices, B a multiple of their
@@ -175,7 +175,7 @@ class Trajectory(eqx.Module):
 DIAGNOSTICS_CHUNK = 64
 
 
-@eqx.filter_jit
+@kernel(few_times=True)  # once per simulate call
 def diagnostics(params: ArmParams, external, activations, positions, velocities):
     """Forces, areas and energies at saved states and their activations (vectorised over time).
 
@@ -192,7 +192,7 @@ def diagnostics(params: ArmParams, external, activations, positions, velocities)
     return jax.vmap(one)(activations, positions, velocities)
 
 
-@eqx.filter_jit
+@kernel
 def _activations(schedule: ActivationSchedule, times):
     """The schedule at every output time, (T, 3N+1): compiled once per schedule type and length.
 

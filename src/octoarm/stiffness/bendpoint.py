@@ -43,7 +43,6 @@ Results carry ``has_bend`` instead of NaNs: with no bend, ``boundary = -1``,
 and the turn fields are 0.
 """
 
-import functools
 import math
 
 import equinox as eqx
@@ -51,6 +50,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from octoarm.runtime import kernel
 from octoarm.model import geometry
 
 DEFAULT_BEND_THRESHOLD_DEG = 45.0  # [H12] IV-A: adjacent segments differing by more than 45 deg
@@ -261,7 +261,7 @@ def detect_bend(
     return jax.tree.map(lambda leaf: leaf.reshape(batch + leaf.shape[1:]), result)
 
 
-@functools.partial(jax.jit, static_argnames="use_front")
+@kernel(few_times=True, jit=jax.jit, static_argnames="use_front")  # once per study
 def _detect_bend_flat(flat, threshold_rad, front, rest_arc_positions, use_front):
     """:func:`_detect_bend_one` mapped over the flattened leading dims, compiled once per shape."""
 

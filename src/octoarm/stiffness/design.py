@@ -32,7 +32,6 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,7 +41,7 @@ from octoarm.model.equilibrium import EquilibriumError, solve_equilibrium
 from octoarm.model.forces import acceleration
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.stiffness.impedance import (
     arm_boundary_nodes,
     probe_convention,
@@ -234,7 +233,7 @@ def _static_residual(params, pos, act):
     return (acc * params.node_mass[..., None]).ravel()[4:]
 
 
-@eqx.filter_jit
+@kernel
 def _residual_and_jacobian(params, mech, pos, act, pairs, k3, k2, kr, w, effort):
     """r, dr/da (implicit through q*), and the achieved K at the sites."""
     shape = pos.shape

@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from octoarm.runtime import kernel
 from octoarm.batching import apply_in_chunks
 
 #: Matrices per compiled call of :func:`ellipse_metrics` and ``fit_stiffness`` on concrete
@@ -154,7 +155,7 @@ def ellipse_metrics(K: Float[Array, "... 2 2"], tangent: Float[Array, "... 2"]) 
     return apply_in_chunks(_ellipse_metrics, (K, tangent), (2, 1), ELEMENT_CHUNK)
 
 
-@jax.jit
+@kernel(few_times=True, jit=jax.jit)  # once per study
 def _ellipse_metrics(K, tangent) -> EllipseMetrics:
     """Body of :func:`ellipse_metrics`."""
     K = jnp.asarray(K)

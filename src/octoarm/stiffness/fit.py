@@ -61,6 +61,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from octoarm.runtime import kernel
 from octoarm.batching import apply_in_chunks
 from octoarm.stiffness.ellipse import ELEMENT_CHUNK, antisymmetric_norm, symmetric_eig_2x2
 
@@ -127,7 +128,7 @@ def fit_stiffness(
     return apply_in_chunks(_fit_stiffness, (dx, dF_static), (2, 2), ELEMENT_CHUNK)
 
 
-@jax.jit
+@kernel(few_times=True, jit=jax.jit)  # once per chunk of probe times
 def _fit_stiffness(dx, dF_static):
     """Body of :func:`fit_stiffness` after the shape checks (in chunks: one compilation)."""
     n_dir = dx.shape[-2]

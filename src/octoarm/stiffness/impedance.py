@@ -82,7 +82,7 @@ from jaxtyping import Array, Bool, Float
 
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.params import ArmParams
-from octoarm.runtime import RUN_FEW_TIMES, require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.stiffness.ellipse import antisymmetric_norm
 from octoarm.stiffness.interface import OctopusArmModel, ProbeableModel
 from octoarm.stiffness.limits import (
@@ -223,7 +223,7 @@ def _unit_diagonal(k):
     return k / (d[..., :, None] * d[..., None, :])
 
 
-@eqx.filter_jit(compiler_options=RUN_FEW_TIMES)  # one time per call
+@kernel(few_times=True)  # one time per call
 def _impedance_one(model, mech, state, activation, pairs, rcond):
     rs = reduced_statics(mech, state, activation)
     h = rs.hessian
@@ -310,7 +310,7 @@ def point_impedance(
     return PointImpedance(*stacked)
 
 
-@eqx.filter_jit
+@kernel
 def _fd_damping_one(mech, state, activation, pairs, step):
     q0 = mech.configuration(state)
 
@@ -362,7 +362,7 @@ class ImpedanceEstimate(eqx.Module):
     fit_residual: Float[Array, "T S"]
 
 
-@eqx.filter_jit
+@kernel
 def _probe_one(model, mech, state, activation, pair, gen_loads, interval_s):
     q0 = mech.configuration(state)
     j, _ = _site_maps(q0, pair)

@@ -109,7 +109,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from octoarm.runtime import RUN_FEW_TIMES, require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.model import geometry
 from octoarm.model.base import base_coordinates, pin_constraint
 from octoarm.model.forces import acceleration, force_breakdown
@@ -339,7 +339,7 @@ def _columns_to_matrices(dx, df, n_s):
     return j_x, j_f
 
 
-@eqx.filter_jit(compiler_options=RUN_FEW_TIMES)  # one state per call
+@kernel(few_times=True)  # one state per call
 def _instantaneous_one(model, mech, state, activation, sites):
     n_s = sites.shape[0]
     col_site, dloads = _site_columns(model, sites)
@@ -455,7 +455,7 @@ def reduced_statics(mech: MechanicalModel, state, activation) -> ReducedStatics:
     return ReducedStatics(force, jac, g, basis, h, res)
 
 
-@eqx.filter_jit(compiler_options=RUN_FEW_TIMES)  # one state per call
+@kernel(few_times=True)  # one state per call
 def _relaxed_one(model, mech, state, activation, sites, rcond):
     n_s = sites.shape[0]
     free = np.flatnonzero(mech.free_coordinates())

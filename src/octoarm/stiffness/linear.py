@@ -70,7 +70,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from octoarm.batching import time_sharding
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.model.jacobian import jacobian_from_linearization
 from octoarm.model.linearized import linearize_acceleration
 from octoarm.model.posture import ArmState
@@ -101,7 +101,7 @@ def _stiffness_from_response(j_x, j_f):
     return -jnp.einsum("...vij,...jk->...vik", j_f, jnp.linalg.inv(j_x))
 
 
-@eqx.filter_jit
+@kernel
 def _linear_one_time(model: ProbeableModel, state, activation, sites, duration_s):
     """Generic path: ``jax.linearize`` of the model's batched probe run at one time."""
 
@@ -209,7 +209,7 @@ def _arm_tangent_probe(model: OctopusArmModel, state: ArmState, activation, site
     return j_x, j_f
 
 
-@eqx.filter_jit(compiler_options=XLA_CPU_OPTIONS)
+@kernel(options=XLA_CPU_OPTIONS)
 def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sites, duration_s,
                       n_steps):
     """The arm's fast path for a chunk of times (leading axis), one compiled call; ``model``

@@ -31,7 +31,7 @@ from jaxtyping import Array, Float
 
 from octoarm.batching import stack, take, time_sharding
 from octoarm.progress import ProgressBar
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.sim.integrators import one_lapack_thread
 from octoarm.stiffness.ellipse import EllipseMetrics, ellipse_metrics
 from octoarm.stiffness.fit import StiffnessFit, fit_stiffness
@@ -186,7 +186,7 @@ def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s, n_s
     return x_per - x_unp[:, None], f_per - f_unp[:, None], point0, tangent0
 
 
-@eqx.filter_jit
+@kernel
 def _probe_times(model: ProbeableModel, states, activations, sites, forces, duration_s,
                  n_steps=None):
     """dx, dF, point and tangent for a chunk of times: every site and direction at each time."""
@@ -194,7 +194,7 @@ def _probe_times(model: ProbeableModel, states, activations, sites, forces, dura
                                                   n_steps))(states, activations)
 
 
-@eqx.filter_jit
+@kernel
 def _probe_pairs(models: ProbeableModel, states, activations, sites, forces, duration_s,
                  n_steps=None):
     """:func:`_probe_times` for a chunk of (model, time) pairs: ``models`` has a leading axis too."""

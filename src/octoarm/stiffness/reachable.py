@@ -41,14 +41,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
-from octoarm.runtime import require_x64
+from octoarm.runtime import kernel, require_x64
 from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.impedance import point_impedance, probe_convention
 from octoarm.stiffness.interface import OctopusArmModel
@@ -60,7 +59,7 @@ def _manifold_force(mech, state, activation):
     return rs.basis.T @ rs.force
 
 
-@eqx.filter_jit
+@kernel
 def _affine_statics(mech, state, activation):
     """(E, e): the static force along the manifold at ``state``'s posture is E a + e."""
     f = _manifold_force(mech, state, activation)

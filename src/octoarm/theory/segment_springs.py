@@ -125,6 +125,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.runtime import kernel
 from octoarm.model.forces import muscle_state
 from octoarm.model.layout import dorsal_slice, transverse_slice, ventral_slice
 from octoarm.model.params import ArmParams
@@ -320,7 +321,7 @@ def segment_springs(
     return SegmentSprings(k_x, k_y, l_x, area, l_x0, l_y0, tension_x, tension_y)
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def equilibrium_length(A, k_x, k_y, l_x0, l_y0) -> Float[Array, ...]:
     """Stable root ``l_x`` (m) of eq. 9 for any real rest lengths, (broadcast shape).
 

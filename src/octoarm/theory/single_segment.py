@@ -63,10 +63,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from octoarm.runtime import kernel
+
 N_BISECTION = 64  # halvings of the initial bracket: width * 2^-64 is below float64 resolution
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def static_force_zero_rest(l_x, A, k_x, k_y) -> Float[Array, "..."]:
     """Static force (N) on the right mass group, zero rest lengths (V-A; App. A).
 
@@ -77,7 +79,7 @@ def static_force_zero_rest(l_x, A, k_x, k_y) -> Float[Array, "..."]:
     return 2.0 * l_x * (-k_x * l_x**4 + k_y * A**2) / (A**2 + l_x**4)
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_xx_zero_rest(l_x, A, k_x, k_y) -> Float[Array, "..."]:
     """Stiffness ``-dF/dl_x`` (N/m), zero rest lengths, eq. 3 (exact at every ``l_x``)."""
     l_x, A, k_x, k_y = jnp.broadcast_arrays(*map(jnp.asarray, (l_x, A, k_x, k_y)))
@@ -86,21 +88,21 @@ def k_xx_zero_rest(l_x, A, k_x, k_y) -> Float[Array, "..."]:
     return 2.0 * (k_x * l4**2 + (5.0 * k_x + 3.0 * k_y) * A2 * l4 - k_y * A2**2) / (A2 + l4) ** 2
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def equilibrium_length_zero_rest(A, k_x, k_y) -> Float[Array, "..."]:
     """Equilibrium ``l_xeq = sqrt(A) (k_y/k_x)^(1/4)`` (m), zero rest lengths (App. A)."""
     A, k_x, k_y = jnp.broadcast_arrays(*map(jnp.asarray, (A, k_x, k_y)))
     return jnp.sqrt(A) * (k_y / k_x) ** 0.25
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_xx_equilibrium_zero_rest(k_x, k_y) -> Float[Array, "..."]:
     """Equilibrium stiffness ``8 k_x k_y / (k_x + k_y)`` (N/m), zero rest lengths, eq. 4."""
     k_x, k_y = jnp.broadcast_arrays(*map(jnp.asarray, (k_x, k_y)))
     return 8.0 * k_x * k_y / (k_x + k_y)
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def static_force_rest_length(l_x, A, k_x, k_y, l_x0, l_y0) -> Float[Array, "..."]:
     """Static force (N) on the right mass group with rest lengths ``l_x0``, ``l_y0`` (m), eq. 9.
 
@@ -124,7 +126,7 @@ def _equilibrium_residual_slope(l_x, A, k_x, k_y, l_x0, l_y0):
     return -k_x * (4.0 * l_x**3 - 3.0 * l_x0 * l_x**2) - k_y * A * l_y0
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def equilibrium_length_rest_length(A, k_x, k_y, l_x0, l_y0) -> Float[Array, "..."]:
     """Equilibrium ``l_x`` (m) of eq. 9 (``F = 0``) with rest lengths, solved numerically.
 
@@ -164,7 +166,7 @@ def equilibrium_length_rest_length(A, k_x, k_y, l_x0, l_y0) -> Float[Array, "...
     return root - step
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_xx_rest_length(l_x, A, k_x, k_y, l_x0) -> Float[Array, "..."]:
     """Eq. 6 as printed (N/m), ``[2k_x l_x^4 + 4k_x (l_x - l_x0) l_x^3 + 2k_y A^2]/(A^2 + l_x^4)``.
 
@@ -178,7 +180,7 @@ def k_xx_rest_length(l_x, A, k_x, k_y, l_x0) -> Float[Array, "..."]:
     return (2.0 * k_x * l4 + 4.0 * k_x * (l_x - l_x0) * l_x**3 + 2.0 * k_y * A**2) / (A**2 + l4)
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_xx_rest_length_exact(l_x, A, k_x, k_y, l_x0, l_y0) -> Float[Array, "..."]:
     """Exact ``-dF/dl_x`` (N/m) of eq. 9 at any ``l_x`` (not printed in the paper).
 
@@ -204,14 +206,14 @@ def k_xx_rest_length_exact(l_x, A, k_x, k_y, l_x0, l_y0) -> Float[Array, "..."]:
     return (-numerator_slope * h + numerator * 4.0 * l3) / h**2
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_xx_equilibrium_rest_length(A, k_x, k_y, l_x0, l_y0) -> Float[Array, "..."]:
     """Eq. 6 at the equilibrium of eq. 9 (N/m): the "non-zero rest length, equilibrium" model."""
     l_eq = equilibrium_length_rest_length(A, k_x, k_y, l_x0, l_y0)
     return k_xx_rest_length(l_eq, A, k_x, k_y, l_x0)
 
 
-@jax.jit
+@kernel(jit=jax.jit)
 def k_series_parallel(k_segments: Float[Array, "... N"]) -> Float[Array, "... N_plus_1"]:
     """Stiffness of each boundary of a nearly straight chain, eq. 7 (N/m), shape (..., N + 1).
 
