@@ -35,6 +35,8 @@ def quick_run(tmp_path_factory):
 def test_every_study_file_and_figure_is_written(quick_run):
     summary = json.loads((quick_run / "reproduce_summary.json").read_text())
     assert set(summary["studies"]) == set(QUICK_STUDIES)  # --quick: the paper's four studies
+    # drawn by the second process while the first went on (reproduce's module docstring)
+    assert {"fig1", "fig2", "fig3", "animation"} <= set(summary["studies"]["reaching"]["figures"])
     for name, study in summary["studies"].items():
         nc = quick_run / study["dataset"]
         assert nc.stat().st_size > 0, name

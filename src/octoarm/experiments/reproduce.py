@@ -16,8 +16,9 @@ first then loads it instead of compiling it; next it compiles the exact
 small-force limit that the robustness and probe-interval studies take after the
 reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A
 study that reads the reaching dataset starts once the reaching study has
-written it. The results are the
-same in either process. A current result is read back, not recomputed, so
+written it; the second process then also draws the reaching study's figures
+(a run of the study that reuses the file just written), while the first goes on
+to the next study. The results are the same in either process. A current result is read back, not recomputed, so
 an interrupted run resumes with the first study missing; ``recompute``
 recomputes all of them.
 
@@ -27,6 +28,7 @@ Then :func:`octoarm.report.html.write_report` writes ``report.html``, and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -124,11 +126,12 @@ def stop_pool(pool) -> None:
 
 
 def _run_timed(name: str, out: Path, config, quick: bool, recompute: bool, progress: bool,
-               reaching, ensemble=None):
+               reaching, ensemble=None, figures: bool = True):
     """Run study ``name`` (in either process); return (output, wall time s).
 
     ``ensemble``: :func:`~octoarm.experiments.ensemble.run_ensemble`'s keywords (members,
     relative, seed); with more than one member each member reads its own reach, not ``reaching``.
+    ``figures=False``: its figures not drawn (a later run that reuses its file draws them).
     """
     start = time.perf_counter()
     if ensemble and ensemble.get("members", 1) > 1:
@@ -138,7 +141,7 @@ def _run_timed(name: str, out: Path, config, quick: bool, recompute: bool, progr
                            recompute=recompute, progress=progress, figures=True)
     else:
         res = run_study(get_study(name), out, config=config, quick=quick, recompute=recompute,
-                        progress=progress, reaching_dataset=reaching, figures=True)
+                        progress=progress, reaching_dataset=reaching, figures=figures)
     return res, time.perf_counter() - start
 
 
@@ -264,7 +267,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
 
     with cleanup_on_forced_exit(stop):
         try:
-            warm_up = warm_up_limit = None
+            warm_up = warm_up_limit = reaching_figures = None
             reaching_study = get_study("reaching")
             if pool is not None and members == 1 and "reaching" in studies and (
                     recompute or not is_current(
@@ -283,16 +286,27 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                     continue
                 log.info("[%d/%d] %s ...", number[name], total, name)
                 reaching = outputs["reaching"].dataset_path if "reaching" in outputs else None
+                # the second process draws the reaching figures while this one goes on
+                later = name == "reaching" and pool is not None and members == 1
                 res, seconds = _run_timed(name, out, config, quick, recompute, progress, reaching,
-                                          ensemble)
+                                          ensemble, figures=not later)
                 done(name, res, seconds)
                 if name == "reaching":
                     for other in second:
                         if other not in futures:
                             submit(other, res.dataset_path)
+                    if later:  # its file is current now: the run reuses it and draws
+                        reaching_figures = pool.submit(_run_timed, name, out, config, quick,
+                                                       False, False, None)
             for name in second:
                 res, seconds = futures[name].result()
                 done(name, res, seconds, " (second process)")
+            if reaching_figures is not None:
+                drawn, seconds = reaching_figures.result()
+                outputs["reaching"] = dataclasses.replace(outputs["reaching"],
+                                                          figures=drawn.figures)
+                wall["reaching"] += seconds
+                log.info("reaching: figures drawn (second process) in %.1f s", seconds)
             for job in (warm_up, warm_up_limit):
                 if job is not None:
                     job.result()  # its errors too
