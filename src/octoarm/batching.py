@@ -14,6 +14,21 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def take(tree, index):
+    """Every leaf of ``tree`` at ``index`` along its leading axis, as JAX arrays.
+
+    It indexes on the host (NumPy) and gives the same values as ``leaf[index]``. A host loop
+    over times then compiles no gather per shape: JAX compiles each eager indexing of a new
+    shape, about 1,000 of them in ``reproduce --quick``. Under a JAX trace it is plain
+    ``leaf[index]``.
+    """
+    leaves = jax.tree_util.tree_leaves(tree)
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return jax.tree_util.tree_map(lambda a: a[index], tree)
+    index = np.asarray(index)
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[index]), tree)
+
+
 def apply_in_chunks(fn, arrays, core_ndims, chunk: int):
     """``fn(*arrays)`` for a jitted ``fn`` that is independent along the leading (batch) axes.
 

@@ -80,6 +80,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from octoarm.batching import take
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.params import ArmParams
 from octoarm.runtime import kernel, require_x64
@@ -270,9 +271,6 @@ def _with_velocity_added(mech: MechanicalModel, state, dv):
     return eqx.tree_at(lambda s: s.velocities, state, vel + dv.reshape(vel.shape))
 
 
-def _take(tree, index):
-    return jax.tree_util.tree_map(lambda a: a[index], tree)
-
 
 def _n_times(states) -> int:
     return int(jax.tree_util.tree_leaves(states)[0].shape[0])
@@ -301,11 +299,11 @@ def point_impedance(
     pairs = jnp.asarray(site_nodes_of(model, nodes)[sites_np])
     outs = []
     for i in range(_n_times(states)):
-        st = _take(states, i)
+        st = take(states, i)
         if i == 0:
             _check_nodal(model, mech, st)
         outs.append([np.asarray(o) for o in _impedance_one(model, mech, st,
-                                                           _take(activations, i), pairs, rcond)])
+                                                           take(activations, i), pairs, rcond)])
     stacked = [jnp.asarray(np.stack([o[j] for o in outs])) for j in range(len(outs[0]))]
     return PointImpedance(*stacked)
 
@@ -347,7 +345,7 @@ def velocity_perturbation_damping(
     sites_np = check_sites(model, sites)
     mech = mechanics_of(model, mechanics)
     pairs = jnp.asarray(site_nodes_of(model, nodes)[sites_np])
-    return jnp.stack([_fd_damping_one(mech, _take(states, i), _take(activations, i), pairs,
+    return jnp.stack([_fd_damping_one(mech, take(states, i), take(activations, i), pairs,
                                       jnp.asarray(step)) for i in range(_n_times(states))])
 
 
@@ -419,7 +417,7 @@ def probe_impedance(
     ])
     ks, rs = [], []
     for i in range(_n_times(states)):
-        st, act = _take(states, i), _take(activations, i)
+        st, act = take(states, i), take(activations, i)
         if i == 0:
             _check_nodal(model, mech, st)
         row = [_probe_one(model, mech, st, act, jnp.asarray(p), gen, jnp.asarray(interval_s))

@@ -109,6 +109,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from octoarm.batching import take
 from octoarm.runtime import kernel, require_x64
 from octoarm.model import geometry
 from octoarm.model.base import base_coordinates, pin_constraint
@@ -365,16 +366,13 @@ def _instantaneous_one(model, mech, state, activation, sites):
     return k, divergence, finite, s_a, k_disp
 
 
-def _take(tree, index):
-    return jax.tree_util.tree_map(lambda a: a[index], tree)
-
 
 def _stack_times(fn, states, activations):
     """``fn(state, activation)`` at every time (leading axis), outputs stacked along a new axis 0."""
     n_t = jax.tree_util.tree_leaves(states)[0].shape[0]
     outs = []
     for i in range(n_t):
-        outs.append([np.asarray(r) for r in fn(_take(states, i), _take(activations, i))])
+        outs.append([np.asarray(r) for r in fn(take(states, i), take(activations, i))])
     return [jnp.asarray(np.stack([o[j] for o in outs])) for j in range(len(outs[0]))]
 
 

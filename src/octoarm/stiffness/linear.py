@@ -69,7 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import time_sharding
+from octoarm.batching import take, time_sharding
 from octoarm.runtime import kernel, require_x64
 from octoarm.model.jacobian import jacobian_from_linearization
 from octoarm.model.linearized import linearize_acceleration
@@ -218,9 +218,6 @@ def _arm_linear_times(model: OctopusArmModel, states: ArmState, activations, sit
                                                        n_steps))(states, activations)
 
 
-def _take(tree, index):
-    return jax.tree_util.tree_map(lambda a: a[index], tree)
-
 
 def linear_response_stiffness(
     model: ProbeableModel,
@@ -264,13 +261,13 @@ def linear_response_stiffness(
         kmodel, n_steps = traced_steps(model)  # one compilation for every probe_steps
         for start in range(0, n_t, chunk):
             idx = jnp.asarray(np.arange(start, start + chunk).clip(max=n_t - 1))
-            res = _arm_linear_times(kmodel, place(_take(states, idx)),
-                                    place(_take(activations, idx)), sites_j, dur, n_steps)
+            res = _arm_linear_times(kmodel, place(take(states, idx)),
+                                    place(take(activations, idx)), sites_j, dur, n_steps)
             m = min(chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
     else:
         for i in range(n_t):
-            res = _linear_one_time(model, _take(states, i), _take(activations, i), sites_j, dur)
+            res = _linear_one_time(model, take(states, i), take(activations, i), sites_j, dur)
             outs.append([np.asarray(r)[None] for r in res])
     j_x, j_f = (jnp.asarray(np.concatenate([o[j] for o in outs])) for j in range(2))
     return LinearResponse(j_x, j_f, _stiffness_from_response(j_x, j_f))

@@ -161,9 +161,6 @@ class StiffnessField(eqx.Module):
         return self.fit.K
 
 
-def _take(tree, index):
-    return jax.tree_util.tree_map(lambda a: a[index], tree)
-
 
 def _probe_one(model: ProbeableModel, state, act, sites, forces, duration_s, n_steps=None):
     """dx, dF, point and tangent of every site and direction at one time (one state);
@@ -316,8 +313,8 @@ def probe_runs(
         for start in range(0, n_t, t_chunk):
             idx = np.arange(start, start + t_chunk).clip(max=n_t - 1)
             res = _probe_times(
-                kmodel, place(_take(states, jnp.asarray(idx))),
-                place(_take(activations, jnp.asarray(idx))), sites_j, forces, dur, n_steps,
+                kmodel, place(take(states, idx)),
+                place(take(activations, idx)), sites_j, forces, dur, n_steps,
             )
             m = min(t_chunk, n_t - start)
             outs.append([np.asarray(r)[:m] for r in res])
