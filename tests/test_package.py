@@ -137,3 +137,31 @@ def test_importing_every_module_builds_no_array_and_starts_no_backend():
             "    importlib.import_module(m.name)\n"
             "from jax._src import xla_bridge\nprint(len(xla_bridge._backends))\n")
     assert _run(code) == ["0"]
+
+
+def test_kernel_takes_its_options_at_top_level_and_drops_them_nested():
+    """JAX refuses compiler options on a jit nested in another: a kernel called inside a jit,
+    a scan body or a vmap runs without them, with the value it has at top level."""
+    import jax
+    import jax.numpy as jnp
+
+    from octoarm.runtime import XLA_OPTIONS, kernel
+
+    def f(x, k=2.0):
+        return jnp.tanh(x) * k + jnp.exp(-x * x)
+
+    top = kernel(f)
+    few = kernel(f, few_times=True)
+    static = kernel(f, jit=jax.jit, static_argnames="k")
+    x = jnp.linspace(-2.0, 2.0, 5)
+    want = f(x)
+    for g in (top, few, static):
+        assert jnp.allclose(g(x), want, rtol=1e-14, atol=0)
+        assert jnp.allclose(jax.jit(lambda v: g(v))(x), want, rtol=1e-14, atol=0)
+        assert jnp.allclose(jax.vmap(g)(x), want, rtol=1e-14, atol=0)
+        total, _ = jax.lax.scan(lambda c, v: (c + g(v), None), 0.0, x)
+        assert jnp.isclose(total, want.sum(), rtol=1e-14)
+    # the option is one XLA accepts (a misspelt one fails at the first top-level call)
+    assert XLA_OPTIONS and kernel(f, options={})(x).shape == x.shape
+    with pytest.raises(Exception, match="compile option"):
+        kernel(f, options={"xla_cpu_no_such_option": True})(x)

@@ -17,16 +17,21 @@ import numpy as np
 def take(tree, index):
     """Every leaf of ``tree`` at ``index`` along its leading axis, as JAX arrays.
 
-    It indexes on the host (NumPy) and gives the same values as ``leaf[index]``. A host loop
-    over times then compiles no gather per shape: JAX compiles each eager indexing of a new
-    shape, about 1,000 of them in ``reproduce --quick``. Under a JAX trace it is plain
-    ``leaf[index]``.
+    It indexes on the host (NumPy) and gives the same values as ``leaf[index]``, so a host
+    loop over times compiles no gather per shape (JAX compiles an eager indexing for each new
+    shape). Under a JAX trace, and for a weakly typed leaf (whose type a NumPy round trip
+    would make strong), it is plain ``leaf[index]``.
     """
-    leaves = jax.tree_util.tree_leaves(tree)
-    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+    if any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(tree)):
         return jax.tree_util.tree_map(lambda a: a[index], tree)
     index = np.asarray(index)
-    return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[index]), tree)
+
+    def one(a):
+        if getattr(a, "weak_type", False):
+            return a[index]
+        return jnp.asarray(np.asarray(a)[index])
+
+    return jax.tree_util.tree_map(one, tree)
 
 
 def apply_in_chunks(fn, arrays, core_ndims, chunk: int):
@@ -82,11 +87,6 @@ def stack(items, what: str = "member"):
                                  f"has {np.shape(a)} (leaf {k}): it cannot share a batch")
     return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack([np.asarray(x) for x in a])),
                                   *items)
-
-
-def take(tree, index):
-    """``tree`` with every leaf indexed by ``index`` along its leading axis."""
-    return jax.tree_util.tree_map(lambda a: a[index], tree)
 
 
 def time_sharding():

@@ -143,13 +143,13 @@ __all__ = [
 
 
 #: XLA options of every compiled kernel of octoarm (:func:`kernel`): XLA CPU's loop emitters
-#: instead of its MLIR fusion emitters (``xla_cpu_use_fusion_emitters``). On the arm's kernels
-#: the fusion emitters cost 1.5-2x more compilation and run no faster: the reaching
-#: simulation kernel 2.4-3.1 s against 3.7-5.1 s, the reaching probe kernel 4.1-4.9 s against
-#: 6.6-7.3 s, a step attempt of the default reach 285-297 against 284-313 us (2-core machine,
+#: instead of its MLIR fusion emitters (``xla_cpu_use_fusion_emitters``). The fusion emitters
+#: compile the arm's kernels about twice as slowly and run them no faster: the simulation
+#: kernel 3.2 s against 1.6 s, the reaching probe kernel 6.1 s against 3.2 s, and the same cost
+#: per step attempt within the machine's noise (2-core machine, medians of 2 rounds of
 #: ``benchmarks/compile_options.py``). The arithmetic is the same to rounding: the default
 #: reach agrees to 1e-12 m over its first 0.15 s, before the reach amplifies rounding
-#: (docs/model.md, "How sensitive the reach is"). Ignored off the CPU.
+#: (docs/model.md). An option of XLA's CPU back end; not measured on a GPU.
 XLA_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False}
 
 #: XLA options of the kernels a study calls a few times, whose compilation costs more than
@@ -163,7 +163,7 @@ RUN_FEW_TIMES: dict = {**XLA_OPTIONS, "xla_backend_optimization_level": 0}
 def _staging() -> bool:
     """Whether JAX is tracing into another compiled function or a control-flow body now."""
     try:
-        from jax._src import core  # the one test JAX has; absent, nested calls take no options
+        from jax._src import core  # private; without it every call takes the nested path
     except ImportError:  # pragma: no cover
         return True
     clean = getattr(core, "trace_state_clean", None)
@@ -195,5 +195,4 @@ def kernel(fn=None, /, *, few_times: bool = False, options: dict | None = None,
     def call(*args, **kwargs):
         return (nested if _staging() else top)(*args, **kwargs)
 
-    call.top_level = top  # type: ignore[attr-defined]
     return call

@@ -18,9 +18,9 @@ reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A
 study that reads the reaching dataset starts once the reaching study has
 written it; the second process then also draws the reaching study's figures
 (a run of the study that reuses the file just written), while the first goes on
-to the next study. The results are the same in either process. A current result is read back, not recomputed, so
-an interrupted run resumes with the first study missing; ``recompute``
-recomputes all of them.
+to the next study. The results are the same in either process. A current
+result is read back, not recomputed, so an interrupted run resumes with the
+first study missing; ``recompute`` recomputes all of them.
 
 Then :func:`octoarm.report.html.write_report` writes ``report.html``, and
 ``reproduce_summary.json`` keeps every comparison row and the run times.

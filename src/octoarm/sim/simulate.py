@@ -419,7 +419,7 @@ def simulate_batch(
     def select(lanes):
         """The lanes padded to a multiple of the devices (repeats of the last), and their runs."""
         sel = np.concatenate([lanes, np.full((-n) % n_dev, lanes[-1])])
-        return sel, [take(tree, jnp.asarray(sel)) for tree in (p_b, s_b, c_b)]
+        return sel, [take(tree, sel) for tree in (p_b, s_b, c_b)]
 
     sel, (run_p, run_s, run_c) = select(lanes)
     bar = _bar(float(times_all[0, -1] - times_all[0, 0]), progress)
