@@ -78,9 +78,16 @@ def _worker_setup(cache_dir: str | None, parent_pid: int | None = None) -> None:
     if parent_pid is not None:
         threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True,
                          name="octoarm-parent-watch").start()
+    import atexit
+
     from octoarm.runtime import configure_process
 
     configure_process(cache_dir)
+    # The pool's shutdown waited 1.8 s for this process to tear down its JAX runtime at exit.
+    # Its results and files are complete by then (multiprocessing has flushed its queues
+    # before the interpreter exits), so it leaves at once, before JAX's exit handlers run
+    # (they were registered before this one, so they would run after it).
+    atexit.register(os._exit, 0)
 
 
 def second_process_pool():
