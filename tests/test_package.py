@@ -145,7 +145,7 @@ def test_kernel_takes_its_options_at_top_level_and_drops_them_nested():
     import jax
     import jax.numpy as jnp
 
-    from octoarm.runtime import XLA_OPTIONS, kernel
+    from octoarm.runtime import kernel
 
     def f(x, k=2.0):
         return jnp.tanh(x) * k + jnp.exp(-x * x)
@@ -161,7 +161,28 @@ def test_kernel_takes_its_options_at_top_level_and_drops_them_nested():
         assert jnp.allclose(jax.vmap(g)(x), want, rtol=1e-14, atol=0)
         total, _ = jax.lax.scan(lambda c, v: (c + g(v), None), 0.0, x)
         assert jnp.isclose(total, want.sum(), rtol=1e-14)
-    # the option is one XLA accepts (a misspelt one fails at the first top-level call)
-    assert XLA_OPTIONS and kernel(f, options={})(x).shape == x.shape
-    with pytest.raises(Exception, match="compile option"):
-        kernel(f, options={"xla_cpu_no_such_option": True})(x)
+
+
+def test_kernel_options_are_accepted_and_a_refused_one_falls_back_to_xla_defaults(monkeypatch):
+    """The pinned XLA takes octoarm's options without a word; one that lacks an option (another
+    JAX version) warns once and compiles every kernel with its defaults, same values."""
+    import warnings
+
+    import jax.numpy as jnp
+
+    from octoarm import runtime
+
+    monkeypatch.setattr(runtime, "_OPTIONS_REFUSED", [])
+    x = jnp.linspace(-1.0, 1.0, 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert runtime.XLA_OPTIONS
+        runtime.kernel(lambda v: v * 3.0)(x)
+        runtime.kernel(lambda v: v * 4.0, few_times=True)(x)
+    assert not runtime._OPTIONS_REFUSED
+    with pytest.warns(RuntimeWarning, match="refuses octoarm's compiler options"):
+        y = runtime.kernel(lambda v: v * 5.0, options={"xla_cpu_no_such_option": True})(x)
+    assert jnp.array_equal(y, x * 5.0) and runtime._OPTIONS_REFUSED
+    with warnings.catch_warnings():  # said once; the next kernels take XLA's defaults quietly
+        warnings.simplefilter("error")
+        assert jnp.array_equal(runtime.kernel(lambda v: v - 1.0)(x), x - 1.0)

@@ -177,7 +177,9 @@ def kernel(fn=None, /, *, few_times: bool = False, options: dict | None = None,
     :data:`XLA_OPTIONS`, with ``few_times`` :data:`RUN_FEW_TIMES`, then ``options`` over them.
     JAX takes compiler options only on a top-level call: called while another function is
     traced (inside a ``jax.jit``, a ``lax.scan`` body), the kernel is the same jit without
-    them, compiled as part of the caller. Usable as ``@kernel`` or ``@kernel(few_times=True)``.
+    them, compiled as part of the caller. An XLA that lacks one of the options (another JAX
+    version) gets one ``RuntimeWarning``, and every kernel then compiles with XLA's defaults.
+    Usable as ``@kernel`` or ``@kernel(few_times=True)``.
     """
     if fn is None:
         return lambda f: kernel(f, few_times=few_times, options=options, jit=jit, **jit_kwargs)
@@ -193,6 +195,30 @@ def kernel(fn=None, /, *, few_times: bool = False, options: dict | None = None,
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
-        return (nested if _staging() else top)(*args, **kwargs)
+        if _staging() or _OPTIONS_REFUSED:
+            return nested(*args, **kwargs)
+        try:
+            return top(*args, **kwargs)
+        except Exception as error:  # an XLA that lacks one of the options: its defaults
+            if "No such compile option" not in str(error):
+                raise
+            _refuse_options(compiler_options, error)
+            return nested(*args, **kwargs)
 
     return call
+
+
+#: Set once an XLA refused one of octoarm's compiler options (:func:`kernel`).
+_OPTIONS_REFUSED: list = []
+
+
+def _refuse_options(options: dict, error: Exception) -> None:
+    """From now on every kernel compiles with XLA's defaults; say so once."""
+    import warnings
+
+    if not _OPTIONS_REFUSED:
+        _OPTIONS_REFUSED.append(sorted(options))
+        reason = str(error).strip().splitlines()[0]
+        warnings.warn(f"this XLA refuses octoarm's compiler options ({reason}): every kernel "
+                      "now compiles with XLA's defaults, which gives the same results to "
+                      "rounding but compiles more slowly", RuntimeWarning, stacklevel=3)
