@@ -28,6 +28,7 @@ import json
 import logging
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -127,12 +128,6 @@ def _run(variant: str, probe_times: int, early_out: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _median(values):
-    values = sorted(v for v in values if v is not None)
-    n = len(values)
-    return None if not n else (values[n // 2] if n % 2 else 0.5 * (values[n // 2 - 1] + values[n // 2]))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=2, help="rounds of the two variants in turns")
@@ -171,7 +166,8 @@ def main() -> None:
           "loop emitters (octoarm) | ratio |")
     print("|---|---|---|---|")
     for label, key in rows:
-        f, lo = (_median([r[key] for r in runs[v]]) for v in ("fusion", "loop"))
+        f, lo = (statistics.median(r[key] for r in runs[v] if r[key] is not None)
+                 for v in ("fusion", "loop"))
         summary[key] = {"fusion": f, "loop": lo, "ratio": f / lo if f and lo else None}
         print(f"| {label} | {f:.3g} | {lo:.3g} | {f / lo:.2f}x |")
     print(f"| reach steps (accepted + rejected) | "
