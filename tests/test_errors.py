@@ -506,6 +506,25 @@ def _wait_for_line(process: subprocess.Popen, text: str, timeout_s: float = 240.
     raise AssertionError(f"no {text!r} within {timeout_s} s")
 
 
+def test_a_finished_program_runs_its_exit_handlers_and_keeps_its_status(tmp_path):
+    # the program skips Python's teardown after its command (cli._leave), but not the exit
+    # handlers (multiprocessing's, logging's, a caller's), and it keeps the command's status
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY_TOML)
+    program = [sys.executable, "-c",
+               "import atexit, sys; atexit.register(print, 'exit handler ran', flush=True); "
+               "from octoarm.cli import main; sys.exit(main())"]
+    done = subprocess.run([*program, "--compile-cache", "none", "simulate", str(config),
+                           "-o", str(tmp_path / "out.nc"), "--no-progress"],
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith("exit handler ran"), done.stdout
+    assert float(read_result(tmp_path / "out.nc")["time"][-1]) == pytest.approx(0.02)  # whole
+    failed = subprocess.run([*program, "simulate", str(tmp_path / "missing.toml")],
+                            capture_output=True, text=True, env=_env(), timeout=300)
+    assert failed.returncode == EXIT_ERROR, failed.stderr
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_simulate_stops_cleanly(good, tmp_path, signum):
     out = tmp_path / "out.nc"

@@ -51,6 +51,7 @@ import sys
 import threading
 import traceback
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -769,6 +770,20 @@ def _end_process(code: int) -> None:
     os._exit(code)
 
 
+def _leave(code: int) -> NoReturn:
+    """End the program with status ``code`` once its command has finished: its exit handlers
+    run (in this thread, to the end), then the process ends without Python's teardown of its
+    modules, which after a reproduction took 1.1 s freeing XLA's compiled programs and arrays one
+    by one. Every result is written and every file closed by then."""
+    import atexit
+
+    atexit._run_exitfuncs()
+    with contextlib.suppress(OSError, ValueError):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code)
+
+
 #: Seconds an interrupted command has to stop by itself before the watchdog ends it.
 INTERRUPT_GRACE_S = 3.0
 
@@ -838,7 +853,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
     Every expected failure is one line on stderr and its status of
-    :data:`EXIT_CODES`; a bug raises (its traceback, status 1).
+    :data:`EXIT_CODES`; a bug raises (its traceback, status 1). The program (``argv`` None)
+    ends its process when its command has finished, after the exit handlers and without
+    Python's teardown of its modules (:func:`_leave`).
     """
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
@@ -858,7 +875,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         cache = args.compile_cache if args.compile_cache is not None else default_compile_cache()
         configure_process(cache)
-        return args.command.run(args)
+        code = args.command.run(args)
+        if argv is None:  # the program, not a caller in Python
+            _leave(code)
+        return code
     except (Exception, KeyboardInterrupt) as error:
         code = exit_code(error)
         if watchdog is not None:
