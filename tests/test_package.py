@@ -139,6 +139,46 @@ def test_importing_every_module_builds_no_array_and_starts_no_backend():
     assert _run(code) == ["0"]
 
 
+def test_host_arrays_become_jax_arrays_without_compiling(caplog):
+    """JAX 0.10 compiles a small program for every new shape that ``jnp.asarray`` of a NumPy
+    array or an eager indexing meets (20-40 ms each); the host-side conversions of a study
+    compile nothing, and give the values, dtypes and strong types those gave."""
+    import logging
+
+    import jax
+    import numpy as np
+
+    from octoarm.batching import as_jax, take
+    from octoarm.model.params import tapered_arm
+    from octoarm.model.posture import ArmState, straight_state
+
+    params = tapered_arm(7)  # an arm size no other test builds: nothing of it is compiled yet
+    rng = np.random.default_rng(3)
+    host = rng.normal(size=(5, 8, 2, 2))
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+        a = as_jax(host)
+        rows = take((a, host[:, 0]), np.array([4, 0, 2]))
+        state = straight_state(params)
+        flat = ArmState(as_jax(host[0]), as_jax(host[1])).flat()
+        arc = params.rest_arc_positions
+    compiled = [r.getMessage() for r in caplog.records if "Compiling" in r.getMessage()]
+    assert compiled == []
+    flat_before = np.concatenate([host[0].ravel(), host[1].ravel()])
+    host[0, 0, 0, 0] += 1.0  # a copy, not a view of the host array
+    assert np.asarray(a)[0, 0, 0, 0] == host[0, 0, 0, 0] - 1.0
+    assert a.dtype == np.float64 and not a.weak_type
+    np.testing.assert_array_equal(rows[0], np.asarray(a)[[4, 0, 2]])
+    np.testing.assert_array_equal(rows[1], np.asarray(a)[[4, 0, 2], 0])
+    np.testing.assert_array_equal(flat, flat_before)
+    assert not np.asarray(state.velocities).any()
+    # the rest arc positions: 0 at the base, the summed centreline chords (m)
+    rest = np.asarray(params.rest_positions)
+    chords = np.diff(rest.mean(axis=1), axis=0)
+    np.testing.assert_allclose(arc, np.concatenate([[0.0], np.cumsum(np.hypot(*chords.T))]),
+                               rtol=1e-15, atol=1e-18)
+    assert float(arc[-1]) == pytest.approx(0.24, rel=1e-12)  # the arm's length
+
+
 def test_kernel_takes_its_options_at_top_level_and_drops_them_nested():
     """JAX refuses compiler options on a jit nested in another: a kernel called inside a jit,
     a scan body or a vmap runs without them, with the value it has at top level."""

@@ -54,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from octoarm.batching import as_jax
 from octoarm.experiments.common import (
     AbstractStudy,
     Comparison,
@@ -93,7 +94,7 @@ PAPER_BENDING = {
 
 def bend_angle_deg(positions) -> np.ndarray:
     """Bend angle (deg) of MODEL.md 9.2: theta_N - theta_1, for positions (..., N+1, 2, 2) in m."""
-    th = np.asarray(segment_orientations(jnp.asarray(positions)))
+    th = np.asarray(segment_orientations(as_jax(positions)))
     return np.rad2deg(th[..., -1] - th[..., 0])
 
 
@@ -160,7 +161,7 @@ def steady_states(params: ArmParams, state0: ArmState, settings: BendingStudyCon
     act0 = bend_activations(params, 0.0, settings)
     tr = simulate(params, state0, act0, np.array([0.0, settings.settle_s]), control=control,
                   progress=progress)
-    eq_uniform = solve_equilibrium(params, act0, tr.positions[-1])
+    eq_uniform = solve_equilibrium(params, act0, np.asarray(tr.positions)[-1])
     angle_uniform = float(bend_angle_deg(eq_uniform.positions))
     ratios = np.full(targets.size, np.nan)
     positions = [None] * targets.size
@@ -185,7 +186,7 @@ def _verify(params, positions, acts, settings, control):
     """Largest node speed (m/s) over ``verify_s`` simulated from each steady state at rest."""
     out = []
     for pos, act in zip(positions, acts):
-        st = ArmState(jnp.asarray(pos), jnp.zeros_like(jnp.asarray(pos)))
+        st = ArmState(as_jax(pos), as_jax(np.zeros_like(pos)))
         ts = np.linspace(0.0, settings.verify_s, 11)
         tr = simulate(params, st, act, ts, control=control, progress=False)
         out.append(float(np.max(np.abs(np.asarray(tr.velocities)))))
@@ -203,7 +204,7 @@ def _approach(params, state0, acts, settings, control):
         out, _, stats = advance(params, sched, None, 0.0, y0, jnp.asarray(ts[1:]), h0, control)
         return out, stats.status
 
-    out, status = jax.vmap(one)(jnp.asarray(acts))
+    out, status = jax.vmap(one)(as_jax(acts))
     n = params.rest_positions.size
     pos = np.asarray(out)[:, :, :n].reshape(acts.shape[0], ts.size - 1, *params.rest_positions.shape)
     angles = np.concatenate([np.zeros((acts.shape[0], 1)), bend_angle_deg(pos)], axis=1)
@@ -233,8 +234,9 @@ def run_bending(params: ArmParams, state0: ArmState, settings: BendingStudyConfi
 
     model = OctopusArmModel(params, probe_steps=probe_steps, force_split=force_split)
     sites = np.arange(model.n_sites)
-    states = ArmState(jnp.asarray(positions), jnp.zeros_like(jnp.asarray(positions)))
-    field = measure_stiffness(model, states, jnp.asarray(acts), sites, probe, progress=progress)
+    positions = np.asarray(positions)
+    states = ArmState(as_jax(positions), as_jax(np.zeros_like(positions)))
+    field = measure_stiffness(model, states, as_jax(acts), sites, probe, progress=progress)
     ds = probed_dataset(params, model, field, angles, sites, probe, probe_steps,
                         dim="bend_angle", alt_names=(*ALT_VARIABLES, "eig_major", "eig_minor"))
     ds["bend_angle"].attrs.update(units="degree", long_name="steady bend angle theta_N - theta_1")

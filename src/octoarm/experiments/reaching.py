@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from octoarm.batching import take
 from octoarm.experiments.common import (
     AbstractStudy,
     Comparison,
@@ -97,10 +98,9 @@ def probe_trajectory(
             )
         if abs(times[i] - t) > 1e-12:
             raise ValueError(f"probe time {t} s is not a saved time of the trajectory")
-    states = ArmState(trajectory.positions[idx], trajectory.velocities[idx])
-    return measure_stiffness(
-        model, states, trajectory.activations[idx], sites, settings, progress=progress
-    )
+    states, acts = take((ArmState(trajectory.positions, trajectory.velocities),
+                         trajectory.activations), idx)
+    return measure_stiffness(model, states, acts, sites, settings, progress=progress)
 
 
 def stiffness_dataset(

@@ -189,11 +189,11 @@ def robustness_dataset(model: OctopusArmModel, sweep: ProbeSweep, settings: Robu
             "long_name": f"100 (k(dt) - k({settings.baseline_interval_s} s)) / "
                          f"k({settings.baseline_interval_s} s) at {settings.baseline_force_n} N"})
     data["perpendicular_stiffness"] = (d3, np.asarray(sweep.perpendicular(0)), {"units": "N/m"})
-    data["K"] = (d3 + ("row", "col"), np.asarray(sweep.K[:, :, :, 0]), {
+    data["K"] = (d3 + ("row", "col"), np.asarray(sweep.K)[:, :, :, 0], {
         "units": "N/m", "long_name": "stiffness matrix, -dF_static = K dx"})
-    data["K_linear"] = (("probe_interval_s", "site", "row", "col"), np.asarray(sweep.K_linear[:, :, 0]),
+    data["K_linear"] = (("probe_interval_s", "site", "row", "col"), np.asarray(sweep.K_linear)[:, :, 0],
                         {"units": "N/m", "long_name": "exact F -> 0 limit of K"})
-    data["relative_residual"] = (d3, np.asarray(sweep.relative_residual[..., 0]), {"units": "1"})
+    data["relative_residual"] = (d3, np.asarray(sweep.relative_residual)[..., 0], {"units": "1"})
     data["unstable"] = (d3, np.asarray(sweep.unstable), {
         "long_name": "this site's probes went non-finite at this (interval, force); values NaN"})
     data["probed"] = (("probe_interval_s", "force_n"), np.asarray(sweep.probed), {

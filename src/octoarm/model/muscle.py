@@ -50,6 +50,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.batching import as_jax
+
 FV_LOWER_KINK = -1.0  # v* at which the active force vanishes (shortening at v_max)
 FV_UPPER_KINK = 0.8  # v* at which the lengthening plateau starts
 FV_PLATEAU = 1.8  # f_v on the lengthening plateau
@@ -57,7 +59,9 @@ FV_PLATEAU = 1.8  # f_v on the lengthening plateau
 
 def _as_f64(value) -> Array:
     """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
-    return jnp.asarray(value, dtype=jnp.float64)
+    if isinstance(value, jax.core.Tracer):
+        return jnp.asarray(value, dtype=jnp.float64)
+    return as_jax(np.asarray(value, dtype=np.float64))  # on the host: no compilation
 
 
 #: Muscle groups in the order of a per-group (3,) coefficient, and of :mod:`octoarm.model.layout`.

@@ -28,10 +28,12 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.batching import as_jax
 from octoarm.runtime import require_x64
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.muscle import HillMuscleLaw, MuscleLaw
@@ -118,9 +120,13 @@ class ArmParams(eqx.Module):
     @property
     def rest_arc_positions(self) -> Float[Array, " N+1"]:
         """Rest arc position of each boundary from the base (m)."""
-        c = 0.5 * (self.rest_positions[:, VENTRAL] + self.rest_positions[:, DORSAL])
-        seg = jnp.linalg.norm(jnp.diff(c, axis=0), axis=-1)
-        return jnp.concatenate([jnp.zeros(1), jnp.cumsum(seg)])
+        traced = isinstance(self.rest_positions, jax.core.Tracer)
+        xp = jnp if traced else np  # on the host: no compilation per arm size
+        rest = self.rest_positions if traced else np.asarray(self.rest_positions)
+        c = 0.5 * (rest[:, VENTRAL] + rest[:, DORSAL])
+        seg = xp.linalg.norm(xp.diff(c, axis=0), axis=-1)
+        arc = xp.concatenate([xp.zeros(1), xp.cumsum(seg)])
+        return arc if traced else as_jax(arc)
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -280,14 +286,14 @@ def build_arm(
 
     return ArmParams(
         n_segments=n,
-        rest_positions=jnp.asarray(pos),
-        node_mass=jnp.asarray(node_mass),
-        rest_area=jnp.asarray(rest_area),
-        segment_volume=jnp.asarray(volumes),
-        segment_depth=jnp.asarray(depth),
-        muscle_area=jnp.asarray(muscle_area),
-        muscle_rest_length=jnp.asarray(rest_length),
-        muscle_optimal_length=jnp.asarray(rest_length / rest_over_optimal),
+        rest_positions=as_jax(pos),
+        node_mass=as_jax(node_mass),
+        rest_area=as_jax(rest_area),
+        segment_volume=as_jax(volumes),
+        segment_depth=as_jax(depth),
+        muscle_area=as_jax(muscle_area),
+        muscle_rest_length=as_jax(rest_length),
+        muscle_optimal_length=as_jax(rest_length / rest_over_optimal),
         muscle_law=muscle_law if muscle_law is not None else HillMuscleLaw(),
         rho_arm=rho_arm,
         rho_sea=rho_sea,

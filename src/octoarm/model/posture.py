@@ -17,10 +17,12 @@ import dataclasses
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.batching import as_jax
 from octoarm.runtime import kernel
 from octoarm.model import geometry
 from octoarm.model.forces import _pressure_solve
@@ -36,7 +38,10 @@ class ArmState(eqx.Module):
 
     def flat(self) -> Float[Array, " n"]:
         """The state as one vector [positions.ravel(), velocities.ravel()]."""
-        return jnp.concatenate([self.positions.ravel(), self.velocities.ravel()])
+        if isinstance(self.positions, jax.core.Tracer) or isinstance(self.velocities,
+                                                                     jax.core.Tracer):
+            return jnp.concatenate([self.positions.ravel(), self.velocities.ravel()])
+        return as_jax(np.concatenate([np.ravel(self.positions), np.ravel(self.velocities)]))
 
     @classmethod
     def from_flat(cls, y, shape) -> ArmState:
@@ -81,12 +86,12 @@ def project_onto_constraint(
     """
     if params.base_condition is BaseCondition.PINNED:
         params = dataclasses.replace(params, base_condition=BaseCondition.CLAMPED)
-    pos = jnp.asarray(positions)
+    pos = positions if isinstance(positions, jax.Array) else as_jax(positions)
     for _ in range(max_iter):
         pos, err = _newton_projection_step(params, pos)
         if float(err) < tol:
             break
-    final = float(jnp.max(jnp.abs(geometry.segment_areas(pos) - params.rest_area) / params.rest_area))
+    final = float(_newton_projection_step(params, pos)[1])  # the returned positions' error
     if not final < max(tol, 1e-11):
         raise RuntimeError(f"projection onto the constant-area constraint did not converge: {final:.3e}")
     return pos
@@ -94,7 +99,7 @@ def project_onto_constraint(
 
 def straight_state(params: ArmParams) -> ArmState:
     """The straight rest arm at rest."""
-    return ArmState(params.rest_positions, jnp.zeros_like(params.rest_positions))
+    return ArmState(params.rest_positions, as_jax(np.zeros(params.rest_positions.shape)))
 
 
 def bent_state(params: ArmParams, posture: BentPosture = BentPosture()) -> ArmState:
@@ -141,5 +146,5 @@ def bent_state(params: ArmParams, posture: BentPosture = BentPosture()) -> ArmSt
     pos[:, DORSAL] = centre + 0.5 * w[:, None] * normal
     pos = _rotate(pos.reshape(-1, 2), math.radians(posture.rotation_deg)).reshape(pos.shape)
     # keep the clamped base exactly where the rest arm has it, rotated
-    projected = project_onto_constraint(params, jnp.asarray(pos))
-    return ArmState(projected, jnp.zeros_like(projected))
+    projected = project_onto_constraint(params, as_jax(pos))
+    return ArmState(projected, as_jax(np.zeros(projected.shape)))

@@ -29,7 +29,7 @@ from jaxtyping import Array, Float
 
 from octoarm.progress import ProgressBar
 from octoarm.runtime import kernel, require_x64
-from octoarm.batching import apply_in_chunks, stack, take, time_sharding
+from octoarm.batching import apply_in_chunks, as_jax, stack, take, time_sharding
 from octoarm.model import geometry
 from octoarm.model.forces import ForceBreakdown, acceleration, energies, force_breakdown
 from octoarm.model.jacobian import acceleration_jacobian
@@ -248,7 +248,7 @@ def simulate(
     n_chunks = -(-targets.size // chunk) if targets.size else 0
     ys = [y0[None, :]]
     t = times[0]
-    y = jnp.asarray(y0)
+    y = as_jax(y0)
     # strongly typed float64 from the start, so every chunk reuses one compilation
     h = jnp.asarray(control.h_initial, dtype=jnp.float64)
     n_acc = n_rej = 0
@@ -259,14 +259,14 @@ def simulate(
                 block = targets[c * chunk : (c + 1) * chunk]
                 padded = np.concatenate([block, np.full(chunk - block.size, block[-1])])
                 out, h, stats = advance(params, kernel_schedule, external, t, y,
-                                        jnp.asarray(padded), h, control)
+                                        as_jax(padded), h, control)
                 status = int(stats.status)
                 if status != STATUS_OK:
                     raise _failure(status, float(stats.fail_time), int(stats.worst_component),
                                    params)
                 out = np.asarray(out)[: block.size]
                 ys.append(out)
-                y = jnp.asarray(out[-1])
+                y = as_jax(out[-1])
                 bar.update(float(block[-1] - t))
                 t = block[-1]
                 n_acc += int(stats.n_accepted)
@@ -288,7 +288,7 @@ def _prepared(params: ArmParams, state0: ArmState, schedule, times_s, control):
     y0 = np.asarray(state0.flat())
     if not np.all(np.isfinite(y0)):
         raise ValueError("initial state contains non-finite values")
-    acts = np.asarray(_activations(schedule, jnp.asarray(times)))
+    acts = np.asarray(_activations(schedule, as_jax(times)))
     check_activations(acts, params.n_segments, "schedule output")
     control = control if control is not None else default_control(params)
     return schedule, times, y0, acts, control
@@ -308,15 +308,15 @@ def _trajectory(params: ArmParams, external, times, acts, ys, n_acc: int, n_rej:
                 wall_time_s: float) -> Trajectory:
     """The :class:`Trajectory` of saved flat states ``ys`` (T, 2n) at ``times``: its diagnostics."""
     saved = ArmState.from_flat(ys, params.rest_positions.shape)  # NumPy
-    states = ArmState(jnp.asarray(saved.positions), jnp.asarray(saved.velocities))
+    states = ArmState(as_jax(saved.positions), as_jax(saved.velocities))
     fb, area, en = apply_in_chunks(
         lambda a, q, v: diagnostics(params, external, a, q, v),
         (acts, saved.positions, saved.velocities), (1, 3, 3), DIAGNOSTICS_CHUNK)
     return Trajectory(
-        times=jnp.asarray(times),
+        times=as_jax(times),
         positions=states.positions,
         velocities=states.velocities,
-        activations=jnp.asarray(acts),
+        activations=as_jax(acts),
         forces=fb,
         areas=area,
         area_relative_error=(area - params.rest_area) / params.rest_area,

@@ -80,7 +80,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from octoarm.batching import take
+from octoarm.batching import as_jax, take
 from octoarm.model.layout import DORSAL, VENTRAL
 from octoarm.model.params import ArmParams
 from octoarm.runtime import kernel, require_x64
@@ -304,7 +304,7 @@ def point_impedance(
             _check_nodal(model, mech, st)
         outs.append([np.asarray(o) for o in _impedance_one(model, mech, st,
                                                            take(activations, i), pairs, rcond)])
-    stacked = [jnp.asarray(np.stack([o[j] for o in outs])) for j in range(len(outs[0]))]
+    stacked = [as_jax(np.stack([o[j] for o in outs])) for j in range(len(outs[0]))]
     return PointImpedance(*stacked)
 
 

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import stack, take, time_sharding
+from octoarm.batching import as_jax, stack, take, time_sharding
 from octoarm.progress import ProgressBar
 from octoarm.runtime import kernel, require_x64
 from octoarm.sim.integrators import one_lapack_thread
@@ -87,8 +87,8 @@ class ProbeUnstable(FloatingPointError):
 
 def probe_directions(n_directions: int = DEFAULT_DIRECTIONS) -> Float[Array, "D 2"]:
     """Unit force directions at angles k 2 pi / n (k pi / 8 for n = 16)."""
-    angles = 2.0 * jnp.pi * jnp.arange(n_directions, dtype=jnp.float64) / n_directions
-    return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+    angles = 2.0 * np.pi * np.arange(n_directions, dtype=np.float64) / n_directions
+    return as_jax(np.stack([np.cos(angles), np.sin(angles)], axis=-1))  # host: no compilation
 
 
 class ProbeResult(eqx.Module):
@@ -211,7 +211,7 @@ def traced_steps(model: ProbeableModel):
     """
     if isinstance(model, OctopusArmModel) and model.shared_jacobian:
         return (dataclasses.replace(model, probe_steps=DEFAULT_PROBE_STEPS),
-                jnp.asarray(model.probe_steps, dtype=jnp.int32))
+                as_jax(np.int32(model.probe_steps)))
     return model, None
 
 
@@ -301,7 +301,7 @@ def probe_runs(
     n_t = check_probe_inputs(states, activations)
     sites_j = jnp.asarray(sites_np)
     forces = settings.force_n * probe_directions(settings.n_directions)
-    dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
+    dur = as_jax(np.float64(settings.interval_s))
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
     t_chunk = min(t_chunk, 1 << max(n_t - 1, 0).bit_length())  # no padding beyond the next 2^k
@@ -322,8 +322,7 @@ def probe_runs(
     dx, dF, point0, tangent0 = (np.concatenate([o[i] for o in outs]) for i in range(4))
     finite = (np.isfinite(dx).all(axis=(-1, -2)) & np.isfinite(dF).all(axis=(-1, -2, -3)))
     result = ProbeResult(
-        jnp.asarray(dx), jnp.asarray(dF[..., 0, :]), jnp.asarray(dF), jnp.asarray(point0),
-        jnp.asarray(tangent0), forces,
+        as_jax(dx), as_jax(dF[..., 0, :]), as_jax(dF), as_jax(point0), as_jax(tangent0), forces,
     )
     return result, finite
 
@@ -379,7 +378,7 @@ def stiffness_field(result: ProbeResult, variant: int = 0) -> StiffnessField:
     n_var = result.dF_static_variants.shape[-2]
     if not 0 <= variant < n_var:
         raise ValueError(f"static-force variant {variant} does not exist: the model offers {n_var}")
-    fit = fit_stiffness(result.dx, result.dF_static_variants[..., variant, :])
+    fit = fit_stiffness(result.dx, np.asarray(result.dF_static_variants)[..., variant, :])
     return StiffnessField(fit, ellipse_metrics(fit.K, result.tangent), result)
 
 
@@ -444,7 +443,7 @@ def measure_stiffness_batch(
     acts_b = jax.tree_util.tree_map(np.asarray, stack(activations, "model's activations"))
     sites_j = jnp.asarray(sites_np)
     forces = settings.force_n * probe_directions(settings.n_directions)
-    dur = jnp.asarray(settings.interval_s, dtype=jnp.float64)
+    dur = as_jax(np.float64(settings.interval_s))
     per_pair = sites_np.size * settings.n_directions
     n_pairs = n * n_t
     p_chunk = max(1, settings.chunk_size // per_pair)

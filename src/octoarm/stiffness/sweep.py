@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from octoarm.batching import as_jax
 from octoarm.progress import ProgressBar
 from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.interface import ProbeableModel
@@ -74,15 +75,17 @@ class ProbeSweep(eqx.Module):
 
     def tangential(self, variant: int = 0) -> Float[Array, "I F S"]:
         """Tangential stiffness t^T K t (N/m) of the finite-force fits, under ``variant``."""
-        return ellipse_metrics(self.K[..., variant, :, :], self.tangent).tangential_stiffness
+        return ellipse_metrics(np.asarray(self.K)[..., variant, :, :], self.tangent).tangential_stiffness
 
     def perpendicular(self, variant: int = 0) -> Float[Array, "I F S"]:
         """Perpendicular stiffness n^T K n (N/m) of the finite-force fits, under ``variant``."""
-        return ellipse_metrics(self.K[..., variant, :, :], self.tangent).perpendicular_stiffness
+        return ellipse_metrics(np.asarray(self.K)[..., variant, :, :],
+                               self.tangent).perpendicular_stiffness
 
     def tangential_linear(self, variant: int = 0) -> Float[Array, "I S"]:
         """Tangential stiffness (N/m) of the exact F -> 0 limit, under ``variant``."""
-        return ellipse_metrics(self.K_linear[..., variant, :, :], self.tangent).tangential_stiffness
+        return ellipse_metrics(np.asarray(self.K_linear)[..., variant, :, :],
+                               self.tangent).tangential_stiffness
 
 
 def percent_change(k, k_ref):
@@ -105,8 +108,10 @@ def _positive_sorted(values, name: str) -> np.ndarray:
 
 
 def _strong_batch(a):
-    a = jnp.asarray(a)
-    return jnp.asarray(a, dtype=a.dtype)[None]
+    if isinstance(a, jax.core.Tracer):
+        a = jnp.asarray(a)
+        return jnp.asarray(a, dtype=a.dtype)[None]
+    return as_jax(np.asarray(a)[None])  # on the host: no compilation
 
 
 def probe_sweep(
@@ -201,11 +206,9 @@ def probe_sweep(
             "every probe of the sweep went unstable (non-finite); use more probe steps or "
             "gentler probes", time_index=0, site=int(sites_np[0]),
         )
-    return ProbeSweep(
-        jnp.asarray(forces), jnp.asarray(intervals), jnp.asarray(sites_np), jnp.asarray(k),
-        jnp.asarray(resid), jnp.asarray(k_lin), jnp.asarray(tangent), jnp.asarray(point),
-        jnp.asarray(unstable), jnp.asarray(lin_unstable), jnp.asarray(probed),
-    )
+    return ProbeSweep(*(as_jax(a) for a in (
+        forces, intervals, sites_np, k, resid, k_lin, tangent, point, unstable, lin_unstable,
+        probed)))
 
 
 __all__ = ["ProbeSweep", "percent_change", "probe_sweep"]
