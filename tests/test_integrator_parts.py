@@ -83,3 +83,33 @@ def test_grouped_copies_equal_one_batch():
         np.testing.assert_array_equal(ref, ref_one)
     # premise: the loads moved the copies apart
     assert float(jnp.min(jnp.abs(ys_one[:, 2:] - ref_one[2:]))) > 1e-5
+
+
+def test_a_rejected_step_retries_with_the_same_derivatives():
+    """A rejected Rodas4 step is retried from the same (t, y), so the adaptive loop evaluates
+    the Jacobian once per accepted step, not once per attempt; the damped oscillator
+    q'' = -w^2 q - 2 zeta w q' still ends on its closed form."""
+    from octoarm.sim.integrators import StepControl, integrate_adaptive
+
+    w, zeta = 40.0, 0.1  # rad/s, 1
+    evaluations = []
+
+    def acc(t, q, v):
+        return -w**2 * q - 2.0 * zeta * w * v
+
+    def jac_fn(t, q, v):
+        jax.debug.callback(lambda: evaluations.append(1))
+        return jnp.array([[-w**2, -2.0 * zeta * w]])
+
+    targets = jnp.array([0.05, 0.2, 0.5])  # s
+    ys, _, stats = integrate_adaptive(acc, 0.0, jnp.array([1.0, 0.0]), targets,
+                                      jnp.asarray(0.3), StepControl(rtol=1e-8, atol=1e-12),
+                                      jac_fn=jac_fn)
+    jax.effects_barrier()
+    assert int(stats.status) == 0
+    assert int(stats.n_rejected) >= 3  # premise: a first step of 0.3 s is rejected repeatedly
+    assert len(evaluations) == int(stats.n_accepted)
+    wd = w * np.sqrt(1.0 - zeta**2)
+    t = np.asarray(targets)
+    exact = np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta * w / wd * np.sin(wd * t))
+    np.testing.assert_allclose(np.asarray(ys)[:, 0], exact, rtol=0, atol=1e-6)

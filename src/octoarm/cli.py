@@ -774,9 +774,13 @@ def _leave(code: int) -> NoReturn:
     """End the program with status ``code`` once its command has finished: its exit handlers
     run (in this thread, to the end), then the process ends without Python's teardown of its
     modules, which after a reproduction took 1.1 s freeing XLA's compiled programs and arrays one
-    by one. Every result is written and every file closed by then."""
+    by one. Every result is written and every file closed by then. JAX's own exit handler,
+    which only clears its caches and clients for that teardown (0.3 s), is skipped."""
     import atexit
 
+    jax_api = sys.modules.get("jax._src.api")
+    if jax_api is not None and callable(getattr(jax_api, "clean_up", None)):
+        atexit.unregister(jax_api.clean_up)
     atexit._run_exitfuncs()
     with contextlib.suppress(OSError, ValueError):
         sys.stdout.flush()

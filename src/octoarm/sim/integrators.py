@@ -369,17 +369,40 @@ def rodas4_step(
     matrix per LAPACK call under ``vmap`` (:func:`lu_factor_each`, :func:`lu_solve_each`; the
     same numbers), for programs split over CPU devices.
     """
+    jac, dfdt = rodas4_derivatives(acc, t, y, autonomous, jac_fn)
+    return rodas4_step_from(acc, t, y, h, jac, dfdt, per_matrix)
+
+
+def rodas4_derivatives(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"],
+                       autonomous: bool = False, jac_fn=None):
+    """``(d acc / d(q, v), df/dt)`` at (t, y): what a Rodas4 step takes from the vector field
+    besides its stages, shapes (n, 2n) and (2n,).
+
+    Neither depends on the step size, so the retry of a rejected step (same t and y, smaller
+    h) reuses them (:func:`integrate_adaptive`). ``autonomous``, ``jac_fn``: see
+    :func:`rodas4_step`.
+    """
     n = y.shape[0] // 2
-    if per_matrix:
-        m = rosenbrock_matrix(acc, t, y, h, jac_fn, lu_factor=lu_factor_each)
-        matrix = EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
+    if jac_fn is None:
+        jac = jax.jacfwd(lambda yy: acc(t, yy[:n], yy[n:]))(y)
     else:
-        matrix = rosenbrock_matrix(acc, t, y, h, jac_fn)
+        jac = jac_fn(t, y[:n], y[n:])
     if autonomous:
         dfdt = jnp.zeros_like(y)
     else:
         _, dacc_dt = jax.jvp(lambda tt: acc(tt, y[:n], y[n:]), (t,), (jnp.ones_like(t),))
         dfdt = jnp.concatenate([jnp.zeros(n, dtype=y.dtype), dacc_dt])
+    return jac, dfdt
+
+
+def rodas4_step_from(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, jac,
+                     dfdt, per_matrix: bool = False):
+    """:func:`rodas4_step` with the derivatives of :func:`rodas4_derivatives` given."""
+    if per_matrix:
+        m = rosenbrock_matrix_from_jacobian(jac, h, lu_factor=lu_factor_each)
+        matrix = EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
+    else:
+        matrix = rosenbrock_matrix_from_jacobian(jac, h)
     return rodas4_stages(acc, t, y, h, matrix, dfdt)
 
 
@@ -476,9 +499,12 @@ def integrate_adaptive(
             return (t < t1) & (status == STATUS_OK)
 
         def body(c):
-            t, y, h, n_acc, n_rej, status, worst, rej, e_prev = c
+            t, y, h, n_acc, n_rej, status, worst, rej, e_prev, jac, dfdt = c
             h_try = jnp.minimum(h, t1 - t)
-            y_new, err = rodas4_step(acc, t, y, h_try, jac_fn=jac_fn, per_matrix=per_matrix)
+            # a rejected step's retry starts from the same (t, y): its derivatives are these
+            jac, dfdt = jax.lax.cond(rej, lambda: (jac, dfdt),
+                                     lambda: rodas4_derivatives(acc, t, y, jac_fn=jac_fn))
+            y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt, per_matrix)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)
@@ -502,7 +528,7 @@ def integrate_adaptive(
             status = jnp.where(h_next < ctrl.h_min, STATUS_STEP_UNDERFLOW, status)
             status = jnp.where(n_acc + n_rej >= ctrl.max_steps, STATUS_MAX_STEPS, status)
             return (t_new, y_out, h_next, n_acc, n_rej, status, worst_new.astype(worst.dtype),
-                    ~accept, e_prev)
+                    ~accept, e_prev, jac, dfdt)
 
         carry = jax.lax.while_loop(cond, body, carry)
         return carry, carry[1]
@@ -518,9 +544,12 @@ def integrate_adaptive(
         zero,
         jnp.zeros((), dtype=bool),
         jnp.ones((), dtype=y0.dtype),  # the error of the step before the first: neutral
+        # d acc / d(q, v) (n, 2n) and df/dt of the step before: none yet (rej False)
+        jnp.zeros((y0.shape[0] // 2, y0.shape[0]), dtype=y0.dtype),
+        jnp.zeros_like(y0),
     )
     carry, ys = jax.lax.scan(to_target, init, t_targets)
-    t, y, h, n_acc, n_rej, status, worst, _, _ = carry
+    t, y, h, n_acc, n_rej, status, worst, _, _, _, _ = carry
     status = jnp.where((status == STATUS_OK) & ~jnp.all(jnp.isfinite(ys)), STATUS_NONFINITE, status)
     return ys, h, IntegrationStats(n_acc, n_rej, status, t, worst)
 
