@@ -343,7 +343,10 @@ def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt):
         r = field + (h * d_vec[i]) * dfdt + (c_mat[i] @ ks) / h
         return ks.at[i].set(matrix.solve(r))
 
-    ks = jax.lax.fori_loop(0, 6, stage, jnp.zeros((6,) + y.shape, dtype=y.dtype))
+    # the stages start as zeros batched like y (exactly +0 for a finite y): under vmap a loop
+    # whose carry starts batched is batched in one pass, not two (20 % of the probe's tracing)
+    ks0 = jnp.zeros((6,) + y.shape, dtype=y.dtype) + 0.0 * y
+    ks = jax.lax.fori_loop(0, 6, stage, ks0)
     return y + a_mat[5] @ ks + ks[5], ks[5]
 
 
