@@ -77,6 +77,7 @@ from octoarm.model.equilibrium import linear_stability, solve_equilibrium
 from octoarm.model.params import ArmParams
 from octoarm.model.posture import ArmState
 from octoarm.progress import ProgressBar
+from octoarm.runtime import kernel
 from octoarm.sim.schedules import DifferentialBend
 from octoarm.sim.simulate import advance, simulate
 from octoarm.stiffness.bendpoint import segment_orientations
@@ -92,9 +93,14 @@ PAPER_BENDING = {
     "max_angle_deg": 63.0,
 }
 
+@kernel(few_times=True)  # a few shapes per study: one compilation each, not one per operation
+def _segment_orientations(positions):
+    return segment_orientations(positions)
+
+
 def bend_angle_deg(positions) -> np.ndarray:
     """Bend angle (deg) of MODEL.md 9.2: theta_N - theta_1, for positions (..., N+1, 2, 2) in m."""
-    th = np.asarray(segment_orientations(as_jax(positions)))
+    th = np.asarray(_segment_orientations(as_jax(positions)))
     return np.rad2deg(th[..., -1] - th[..., 0])
 
 

@@ -121,13 +121,19 @@ def solve_equilibrium(
     # the residual of the final positions (the compiled step evaluates it; its step is discarded)
     _, res_j, _ = _newton_step(params, pos, act, jnp.asarray(max_step_m))
     res = float(res_j)
-    area = float(jnp.max(jnp.abs(geometry.segment_areas(pos) - params.rest_area) / params.rest_area))
+    area = float(_area_error(params, pos))
     if not (res < force_tol_n and moved < max(step_tol_m, 1e-11)):
         raise EquilibriumError(
             f"no static equilibrium found: residual force {res:.3e} N (tolerance {force_tol_n:.1e}), "
             f"last step {moved:.3e} m after {it} iterations"
         )
     return Equilibrium(pos, res, area, it)
+
+
+@kernel(few_times=True)  # once per arm size: one compilation, not one per operation
+def _area_error(params: ArmParams, pos):
+    """Largest relative area error |A - A_0| / A_0 of the segments at ``pos``."""
+    return jnp.max(jnp.abs(geometry.segment_areas(pos) - params.rest_area) / params.rest_area)
 
 
 @kernel(few_times=True)  # once per equilibrium
