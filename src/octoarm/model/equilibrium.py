@@ -22,10 +22,12 @@ mode).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.batching import as_jax
 from octoarm.runtime import kernel, require_x64
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration
@@ -149,9 +151,9 @@ def linear_stability(params: ArmParams, positions, activation) -> float:
     growing mode; > 0 means the equilibrium is unstable.
     """
     _require_clamped(params, "linear_stability")
-    pos = jnp.asarray(positions)
+    pos, act = (a if isinstance(a, jax.Array) else as_jax(a) for a in (positions, activation))
     n = pos.size
-    jac = np.asarray(_rest_jacobian(params, pos, jnp.asarray(activation)))
+    jac = np.asarray(_rest_jacobian(params, pos, act))
     free = np.arange(4, n)
     jq = jac[np.ix_(free, free)]
     jv = jac[np.ix_(free, n + free)]

@@ -42,7 +42,9 @@ from octoarm.model.options import BaseCondition, DragArea, DragVelocity, StaticP
 
 def _as_f64(value) -> Array:
     """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
-    return jnp.asarray(value, dtype=jnp.float64)
+    if isinstance(value, jax.core.Tracer):
+        return jnp.asarray(value, dtype=jnp.float64)
+    return as_jax(np.asarray(value, dtype=np.float64))  # on the host: no compilation
 
 
 def _optional_f64(value) -> Array | None:

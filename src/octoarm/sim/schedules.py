@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from octoarm.batching import as_jax
 from octoarm.model.layout import dorsal_slice, n_muscles, transverse_slice, ventral_slice
 from octoarm.model.params import ArmParams
 
@@ -89,6 +90,11 @@ class SigmoidProfile(ActivationSchedule):
 
     def __call__(self, t):
         return self.base + self.amplitude * jax.nn.sigmoid((t - self.delay_s) / self.tau_s)
+
+
+def _on_host(schedule) -> bool:
+    """Whether no leaf of ``schedule`` is being traced (it is then built with NumPy)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(schedule))
 
 
 def _unit_interval(name: str, value: float) -> float:
@@ -166,8 +172,8 @@ class TravellingWave(ActivationSchedule):
         arc = np.concatenate([s_mid, s_mid, s_b])
         gain = np.concatenate([np.full(n, gains[0]), np.full(n, gains[1]), np.full(n + 1, gains[2])])
         return cls(
-            jnp.asarray(arc),
-            jnp.asarray(gain),
+            as_jax(arc),
+            as_jax(gain),
             a_max,
             tau_s,
             float(t0_s),
@@ -186,6 +192,10 @@ class ConstantActivation(ActivationSchedule):
 
     def kernel_form(self) -> SigmoidProfile:
         """The constant as a :class:`SigmoidProfile` of amplitude 0 (exactly the values)."""
+        if _on_host(self):  # NumPy: no compilation per operation and arm size
+            values = np.asarray(self.values)
+            zero = as_jax(np.zeros_like(values))
+            return SigmoidProfile(as_jax(values), zero, zero, as_jax(np.ones_like(values)))
         values = jnp.asarray(self.values)
         zero = jnp.zeros_like(values)
         return SigmoidProfile(values, zero, zero, jnp.ones_like(values))
@@ -193,7 +203,7 @@ class ConstantActivation(ActivationSchedule):
     @classmethod
     def build(cls, params: ArmParams, values) -> ConstantActivation:
         """Check ``values`` (3N+1 entries in [0, 1]) and build."""
-        return cls(jnp.asarray(check_activations(values, params.n_segments, "constant activation")))
+        return cls(as_jax(check_activations(values, params.n_segments, "constant activation")))
 
 
 class DifferentialBend(ConstantActivation):
@@ -209,7 +219,7 @@ class DifferentialBend(ConstantActivation):
         values[ventral_slice(n)] = _unit_interval("ventral", ventral)
         values[dorsal_slice(n)] = _unit_interval("dorsal", dorsal)
         values[transverse_slice(n)] = _unit_interval("transverse", transverse)
-        return cls(jnp.asarray(values))
+        return cls(as_jax(values))
 
 
 class TabulatedActivation(ActivationSchedule):

@@ -299,8 +299,8 @@ def probe_runs(
     require_x64("probe")
     sites_np = check_sites(model, sites)
     n_t = check_probe_inputs(states, activations)
-    sites_j = jnp.asarray(sites_np)
-    forces = settings.force_n * probe_directions(settings.n_directions)
+    sites_j = as_jax(sites_np)
+    forces = as_jax(settings.force_n * np.asarray(probe_directions(settings.n_directions)))
     dur = as_jax(np.float64(settings.interval_s))
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
