@@ -187,3 +187,42 @@ def test_identify_at_the_spec_default_is_the_quick_run_row_for_row(quick_run, tm
                         identify_figure=out / "fig_identify.png").read_text()
     assert "id='identify'" in page and page.count("class='identify-row'") == len(ROWS)
     assert "<figure id='identify-figure'><img" in page
+
+
+def test_the_second_process_gets_one_job_at_a_time_and_the_first_takes_back_the_last():
+    """reproduce hands its second process one job at a time, so that the first process, out of
+    studies of its own, runs the last job still waiting itself (a thread stands in for the
+    second process here)."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from octoarm.experiments.reproduce import _Handover
+
+    release = threading.Event()
+    with ThreadPoolExecutor(1) as pool:
+        handover = _Handover(pool)
+        first = handover.submit(release.wait, 30.0)
+        warm_up = handover.submit(pow, 2, 3)  # not movable: stays with the second process
+        theory = handover.submit(pow, 2, 5, movable=True)
+        figures = handover.submit(pow, 2, 7, movable=True)
+        dropped = handover.submit(pow, 2, 9, movable=True)
+        assert first.running() and not warm_up.running()
+        future, fn, args = handover.take_back()
+        assert future is dropped and fn(*args) == 512
+        handover.cancel()  # what is still waiting: warm_up, theory and figures
+        assert warm_up.cancelled() and theory.cancelled() and figures.cancelled()
+        assert handover.take_back() is None
+        again = handover.submit(pow, 3, 2, movable=True)
+        future, fn, args = handover.take_back()
+        future.set_result(fn(*args))
+        assert again.result() == 9
+        withdrawn = handover.submit(pow, 3, 1)
+        later = handover.submit(pow, 3, 3)
+        assert withdrawn.cancel()  # by its owner, while it waits: skipped
+        release.set()
+        assert first.result(timeout=30) is True and later.result(timeout=30) == 27
+        assert withdrawn.cancelled()
+    stopped = ThreadPoolExecutor(1)
+    stopped.shutdown()
+    with pytest.raises(RuntimeError, match="shutdown"):  # a stopped pool: the job says so
+        _Handover(stopped).submit(pow, 2, 2).result(timeout=30)

@@ -18,7 +18,9 @@ reach (:func:`~octoarm.experiments.robustness.compile_end_state_limit`). A
 study that reads the reaching dataset starts once the reaching study has
 written it; the second process then also draws the reaching study's figures
 (a run of the study that reuses the file just written), while the first goes on
-to the next study. The results are the same in either process. A current
+to the next study. The second process is handed one job at a time, and the first,
+out of studies of its own, runs the last job still waiting itself (:class:`_Handover`).
+The results are the same in either process. A current
 result is read back, not recomputed, so an interrupted run resumes with the
 first study missing; ``recompute`` recomputes all of them.
 
@@ -34,6 +36,7 @@ import logging
 import os
 import threading
 import time
+from concurrent.futures import CancelledError, Future
 from pathlib import Path
 
 from octoarm.experiments.common import (
@@ -117,6 +120,81 @@ def second_process_pool():
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
     return pool
+
+
+class _Handover:
+    """Jobs for the second process, handed to its pool one at a time.
+
+    The pool itself would take two jobs ahead of the one running, out of reach. A job not
+    handed over yet can be taken back instead (:meth:`take_back`, the last queued first): the
+    first process runs it itself once it has run out of studies of its own.
+    """
+
+    def __init__(self, pool):
+        self.pool = pool
+        self._lock = threading.Lock()
+        self._waiting: list = []  # [future, fn, args, movable], the next first
+        self._busy = False
+
+    def submit(self, fn, *args, movable: bool = False) -> Future:
+        """``fn(*args)`` in the second process after the jobs before it; its future.
+        ``movable``: the first process may take it back."""
+        job = Future()
+        with self._lock:
+            self._waiting.append((job, fn, args, movable))
+        self._hand_over()
+        return job
+
+    def _hand_over(self) -> None:
+        while True:
+            with self._lock:
+                if self._busy or not self._waiting:
+                    return
+                job, fn, args, _ = self._waiting.pop(0)
+                self._busy = True
+            if job.set_running_or_notify_cancel():
+                break
+            with self._lock:  # cancelled by its owner while it waited: the next one
+                self._busy = False
+        try:
+            running = self.pool.submit(fn, *args)
+        except BaseException as error:  # the pool has stopped
+            with self._lock:
+                self._busy = False
+            job.set_exception(error)
+            return
+        running.add_done_callback(lambda done: self._finished(job, done))
+
+    def _finished(self, job: Future, done: Future) -> None:
+        with self._lock:
+            self._busy = False
+        if done.cancelled():
+            job.set_exception(CancelledError())
+        elif done.exception() is not None:
+            job.set_exception(done.exception())
+        else:
+            job.set_result(done.result())
+        self._hand_over()
+
+    def take_back(self):
+        """The last movable job not handed over yet, ``(future, fn, args)``, for this process to
+        run and settle; None when there is none."""
+        with self._lock:
+            for i in range(len(self._waiting) - 1, -1, -1):
+                if self._waiting[i][3]:
+                    job, fn, args, _ = self._waiting.pop(i)
+                    break
+            else:
+                return None
+        job.set_running_or_notify_cancel()
+        return job, fn, args
+
+    def cancel(self) -> None:
+        """Cancel every job not handed over yet (the pool is stopping)."""
+        with self._lock:
+            waiting, self._waiting = self._waiting, []
+        for job, _, _, _ in waiting:
+            job.cancel()
 
 
 def stop_pool(pool) -> None:
@@ -249,13 +327,15 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
 
     second = [s for s in studies if workers == 2 and get_study(s).second_process]
     pool = second_process_pool() if second else None
+    handover = _Handover(pool) if pool is not None else None
     futures = {}
+    here = set()  # the second process's studies this process took back
     stop_lock = threading.Lock()
 
     def submit(name, reaching_path):
         log.info("[%d/%d] %s ... (second process)", number[name], total, name)
-        futures[name] = pool.submit(_run_timed, name, out, config, quick, recompute, False,
-                                    reaching_path, ensemble)
+        futures[name] = handover.submit(_run_timed, name, out, config, quick, recompute, False,
+                                        reaching_path, ensemble, movable=True)
 
     def stop() -> str:
         """Stop the second process now and remove its unfinished writes; what finished.
@@ -266,6 +346,7 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
         nonlocal pool
         with stop_lock:
             if pool is not None:
+                handover.cancel()
                 stop_pool(pool)
                 pool = None
                 remove_stale_temporaries(out)
@@ -281,10 +362,10 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                     out / reaching_study.file_name,
                     reaching_study.identity(study_config(reaching_study, config, quick=quick),
                                             None))):
-                warm_up = pool.submit(_warm_up, config, quick)  # for the first to load
+                warm_up = handover.submit(_warm_up, config, quick)  # for the first to load
                 if _uses_end_state_limit(studies, config, quick):
                     # and the limit that the studies after the reach take, before they start
-                    warm_up_limit = pool.submit(_warm_up_limit, config, quick)
+                    warm_up_limit = handover.submit(_warm_up_limit, config, quick)
             for name in second:  # those needing the reach wait for it
                 if not get_study(name).needs_reaching or "reaching" not in studies:
                     submit(name, None)
@@ -299,21 +380,35 @@ def reproduce(out_dir, *, quick: bool = False, recompute: bool = False, progress
                                           ensemble, figures=not later)
                 done(name, res, seconds)
                 if name == "reaching":
+                    if later:  # its file is current now: the run reuses it and draws
+                        reaching_figures = handover.submit(_run_timed, name, out, config, quick,
+                                                           False, False, None, movable=True)
                     for other in second:
                         if other not in futures:
                             submit(other, res.dataset_path)
-                    if later:  # its file is current now: the run reuses it and draws
-                        reaching_figures = pool.submit(_run_timed, name, out, config, quick,
-                                                       False, False, None)
+            # out of studies of its own, this process takes back what the second has not
+            # started, the last queued first (the results are the same in either process)
+            while handover is not None and (job := handover.take_back()) is not None:
+                future, fn, args = job
+                name = args[0]
+                what = "reaching figures" if future is reaching_figures else name
+                log.info("%s ... (in this process: the second is busy)", what)
+                here.add(what)
+                try:
+                    future.set_result(fn(*args))
+                except BaseException as error:
+                    future.set_exception(error)
+                    raise
             for name in second:
                 res, seconds = futures[name].result()
-                done(name, res, seconds, " (second process)")
+                done(name, res, seconds, "" if name in here else " (second process)")
             if reaching_figures is not None:
                 drawn, seconds = reaching_figures.result()
                 outputs["reaching"] = dataclasses.replace(outputs["reaching"],
                                                           figures=drawn.figures)
                 wall["reaching"] += seconds
-                log.info("reaching: figures drawn (second process) in %.1f s", seconds)
+                log.info("reaching: figures drawn%s in %.1f s",
+                         "" if "reaching figures" in here else " (second process)", seconds)
             for job in (warm_up, warm_up_limit):
                 if job is not None:
                     job.result()  # its errors too
