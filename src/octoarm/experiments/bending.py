@@ -207,7 +207,8 @@ def _approach(params, state0, acts, settings, control):
 
     def one(act):
         sched = DifferentialBend(act).kernel_form()  # as simulate integrates it
-        out, _, stats = advance(params, sched, None, 0.0, y0, jnp.asarray(ts[1:]), h0, control)
+        out, _, stats = advance(params, sched, None, 0.0, y0, jnp.asarray(ts[1:]), h0, control,
+                                reuse_on_retry=False)  # vmap-ed in lockstep below
         return out, stats.status
 
     out, status = jax.vmap(one)(as_jax(acts))

@@ -487,13 +487,17 @@ def integrate_adaptive(
     ctrl: StepControl,
     jac_fn=None,
     per_matrix: bool = False,
+    reuse_on_retry: bool = True,
 ) -> tuple[Float[Array, "n_targets n"], Array, IntegrationStats]:
     """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
 
     Returns the states at the targets, the step size to continue with, and
     :class:`IntegrationStats`. After a failure the state is frozen at the
     last good step (never non-finite) and ``stats.status`` says why. ``per_matrix``: see
-    :func:`rodas4_step`.
+    :func:`rodas4_step`. ``reuse_on_retry``: the retry of a rejected step reuses the Jacobian
+    and df/dt of its (t, y) (:func:`rodas4_derivatives`); ``False`` evaluates them at every
+    attempt, for runs ``vmap``-ed in lockstep, where the choice becomes a select of the whole
+    Jacobian per lane that costs more than it saves (5 % at N = 20 and 340 copies).
     """
 
     def to_target(carry, t1):
@@ -505,8 +509,11 @@ def integrate_adaptive(
             t, y, h, n_acc, n_rej, status, worst, rej, e_prev, jac, dfdt = c
             h_try = jnp.minimum(h, t1 - t)
             # a rejected step's retry starts from the same (t, y): its derivatives are these
-            jac, dfdt = jax.lax.cond(rej, lambda: (jac, dfdt),
-                                     lambda: rodas4_derivatives(acc, t, y, jac_fn=jac_fn))
+            if reuse_on_retry:
+                jac, dfdt = jax.lax.cond(rej, lambda: (jac, dfdt),
+                                         lambda: rodas4_derivatives(acc, t, y, jac_fn=jac_fn))
+            else:
+                jac, dfdt = rodas4_derivatives(acc, t, y, jac_fn=jac_fn)
             y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt, per_matrix)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)

@@ -88,10 +88,11 @@ def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepCont
 
 
 def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl,
-             per_matrix: bool = False):
+             per_matrix: bool = False, reuse_on_retry: bool = True):
     acc = arm_acceleration_fn(params, schedule, external)
     jac = arm_jacobian_fn(params, schedule, external)
-    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac, per_matrix=per_matrix)
+    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac, per_matrix=per_matrix,
+                              reuse_on_retry=reuse_on_retry)
 
 
 #: Integrate one chunk of output times: pure, ``jit``- and ``vmap``-able (see integrate_adaptive).
@@ -107,7 +108,8 @@ def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
     with its own adaptive step size; a finished or failed run is frozen (its
     lane computes and discards) until the slowest one reaches its target.
     """
-    return jax.vmap(_advance, in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
+    return jax.vmap(functools.partial(_advance, reuse_on_retry=False),  # lockstep lanes
+                    in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
         params, schedule, external, t0, y0, targets, h0, control)
 
 
@@ -129,7 +131,7 @@ def advance_batch_split(params: ArmParams, schedule, external, t0, y0, targets, 
     runs = PartitionSpec(mesh.axis_names[0])
 
     def local(params, schedule, external, t0, y0, targets, h0, control):
-        return jax.vmap(functools.partial(_advance, per_matrix=True),
+        return jax.vmap(functools.partial(_advance, per_matrix=True, reuse_on_retry=False),
                         in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
             params, schedule, external, t0, y0, targets, h0, control)
 
