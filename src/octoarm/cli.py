@@ -51,9 +51,9 @@ import sys
 import threading
 import traceback
 from collections.abc import Callable, Sequence
-from typing import NoReturn
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from octoarm import __version__
 from octoarm.experiments.registry import ENTRIES, STUDY_NAMES, StudyEntry
