@@ -36,15 +36,8 @@ from jaxtyping import Array, Float
 from octoarm.batching import as_jax
 from octoarm.runtime import require_x64
 from octoarm.model.layout import DORSAL, VENTRAL
-from octoarm.model.muscle import HillMuscleLaw, MuscleLaw
+from octoarm.model.muscle import HillMuscleLaw, MuscleLaw, _as_f64  # one converter for both
 from octoarm.model.options import BaseCondition, DragArea, DragVelocity, StaticPressureLoad
-
-
-def _as_f64(value) -> Array:
-    """Numeric parameters are float64 array leaves: changing one never recompiles, and they vmap."""
-    if isinstance(value, jax.core.Tracer):
-        return jnp.asarray(value, dtype=jnp.float64)
-    return as_jax(np.asarray(value, dtype=np.float64))  # on the host: no compilation
 
 
 def _optional_f64(value) -> Array | None:
