@@ -166,6 +166,12 @@ def test_host_arrays_become_jax_arrays_without_compiling(caplog):
     flat_before = np.concatenate([host[0].ravel(), host[1].ravel()])
     host[0, 0, 0, 0] += 1.0  # a copy, not a view of the host array
     assert np.asarray(a)[0, 0, 0, 0] == host[0, 0, 0, 0] - 1.0
+    # device_put alone aliased about half of these buffers (their alignment decides)
+    for size in range(1, 41):
+        source = rng.normal(size=(size, 3))
+        converted = as_jax(source)
+        source += 1.0
+        assert not np.array_equal(np.asarray(converted), source), size
     assert a.dtype == np.float64 and not a.weak_type
     np.testing.assert_array_equal(rows[0], np.asarray(a)[[4, 0, 2]])
     np.testing.assert_array_equal(rows[1], np.asarray(a)[[4, 0, 2], 0])

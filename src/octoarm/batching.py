@@ -18,9 +18,11 @@ def as_jax(a) -> jax.Array:
 
     It copies the values to the default device with ``jax.device_put``, which compiles
     nothing: ``jnp.asarray`` of a NumPy array compiles a small program for every new shape in
-    JAX 0.10 (about 20 ms each, 78 of them in a quick reproduction).
+    JAX 0.10 (about 20 ms each, 78 of them in a quick reproduction). The copy is made on the
+    host first: on the CPU ``device_put`` may alias a suitably aligned NumPy buffer (``may_alias``
+    notwithstanding, JAX 0.10), and a caller changing its array would change the JAX one.
     """
-    return jax.device_put(np.asarray(a))
+    return jax.device_put(np.array(a, copy=True))
 
 
 def take(tree, index):
