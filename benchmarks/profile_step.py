@@ -16,6 +16,7 @@ calls. Prints the machine load with every figure.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
 
@@ -30,6 +31,7 @@ setup_octoarm()  # x64 and every core, as the command line sets them
 from octoarm.model.forces import _pressure_solve, unconstrained_parts
 from octoarm.model.params import tapered_arm
 from octoarm.model.posture import bent_state
+from octoarm.runtime import kernel
 from octoarm.sim import integrators as ig
 from octoarm.sim.schedules import TravellingWave
 from octoarm.sim.simulate import (
@@ -46,9 +48,14 @@ def load() -> str:
 
 
 def timed_loop(fn, x0, reps):
-    """Seconds per call of ``fn(x) -> array`` inside one compiled fori_loop of ``reps`` calls."""
+    """Seconds per call of ``fn(x) -> array`` inside one compiled fori_loop of ``reps`` calls.
 
-    @jax.jit
+    Compiled as the package compiles its kernels (:func:`octoarm.runtime.kernel`, XLA's loop
+    emitters), not with ``jax.jit``'s defaults. The two gave the same times within the noise
+    (0.95-1.12x for the Jacobian, the LU, the six stages and the whole step; medians of 7
+    rounds in turns), but the profile should measure the code the package runs."""
+
+    @functools.partial(kernel, jit=jax.jit)
     def many(x):
         def body(i, acc):
             out = fn(x + 1e-16 * i.astype(x.dtype) * jnp.ones_like(x))
