@@ -25,6 +25,17 @@ def as_jax(a) -> jax.Array:
     return jax.device_put(np.array(a, copy=True))
 
 
+def to_jax(a) -> jax.Array:
+    """``a`` itself if it is a JAX array (or a tracer), else :func:`as_jax` of it."""
+    return a if isinstance(a, jax.Array) else as_jax(a)
+
+
+def traced(tree) -> bool:
+    """Whether a leaf of ``tree`` is being traced by JAX (``jit``, ``vmap``): host (NumPy) work
+    on its values is then impossible, and the caller stays in ``jax.numpy``."""
+    return any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(tree))
+
+
 def take(tree, index):
     """Every leaf of ``tree`` at ``index`` along its leading axis, as JAX arrays.
 
@@ -33,7 +44,7 @@ def take(tree, index):
     shape). Under a JAX trace, and for a weakly typed leaf (whose type a NumPy round trip
     would make strong), it is plain ``leaf[index]``.
     """
-    if any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(tree)):
+    if traced(tree):
         return jax.tree_util.tree_map(lambda a: a[index], tree)
     index = np.asarray(index)
 
@@ -55,7 +66,7 @@ def apply_in_chunks(fn, arrays, core_ndims, chunk: int):
     ``vmap``) ``fn`` is called directly. Returns ``fn``'s pytree with the
     broadcast leading axes restored.
     """
-    if any(isinstance(a, jax.core.Tracer) for a in arrays):
+    if traced(arrays):
         return fn(*arrays)
     arrays = [np.asarray(a) for a in arrays]
     lead = np.broadcast_shapes(*(a.shape[: a.ndim - k] for a, k in zip(arrays, core_ndims)))

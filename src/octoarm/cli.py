@@ -764,10 +764,7 @@ def _end_process(code: int) -> None:
                                 name="octoarm-exit-handlers")
     handlers.start()
     handlers.join(2.0)
-    with contextlib.suppress(OSError, ValueError):
-        sys.stdout.flush()
-        sys.stderr.flush()
-    os._exit(code)
+    _exit_now(code)
 
 
 def _leave(code: int) -> NoReturn:
@@ -782,6 +779,11 @@ def _leave(code: int) -> NoReturn:
     if jax_api is not None and callable(getattr(jax_api, "clean_up", None)):
         atexit.unregister(jax_api.clean_up)
     atexit._run_exitfuncs()
+    _exit_now(code)
+
+
+def _exit_now(code: int) -> NoReturn:
+    """Flush the standard streams and end the process with ``code``, without Python's teardown."""
     with contextlib.suppress(OSError, ValueError):
         sys.stdout.flush()
         sys.stderr.flush()

@@ -22,12 +22,11 @@ mode).
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import as_jax
+from octoarm.batching import to_jax
 from octoarm.runtime import kernel, require_x64
 from octoarm.model import geometry
 from octoarm.model.forces import acceleration
@@ -151,7 +150,7 @@ def linear_stability(params: ArmParams, positions, activation) -> float:
     growing mode; > 0 means the equilibrium is unstable.
     """
     _require_clamped(params, "linear_stability")
-    pos, act = (a if isinstance(a, jax.Array) else as_jax(a) for a in (positions, activation))
+    pos, act = to_jax(positions), to_jax(activation)
     n = pos.size
     jac = np.asarray(_rest_jacobian(params, pos, act))
     free = np.arange(4, n)

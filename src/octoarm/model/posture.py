@@ -17,12 +17,11 @@ import dataclasses
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import as_jax
+from octoarm.batching import as_jax, to_jax, traced
 from octoarm.runtime import kernel
 from octoarm.model import geometry
 from octoarm.model.forces import _pressure_solve
@@ -38,8 +37,7 @@ class ArmState(eqx.Module):
 
     def flat(self) -> Float[Array, " n"]:
         """The state as one vector [positions.ravel(), velocities.ravel()]."""
-        if isinstance(self.positions, jax.core.Tracer) or isinstance(self.velocities,
-                                                                     jax.core.Tracer):
+        if traced((self.positions, self.velocities)):
             return jnp.concatenate([self.positions.ravel(), self.velocities.ravel()])
         return as_jax(np.concatenate([np.ravel(self.positions), np.ravel(self.velocities)]))
 
@@ -86,7 +84,7 @@ def project_onto_constraint(
     """
     if params.base_condition is BaseCondition.PINNED:
         params = dataclasses.replace(params, base_condition=BaseCondition.CLAMPED)
-    pos = positions if isinstance(positions, jax.Array) else as_jax(positions)
+    pos = to_jax(positions)
     for _ in range(max_iter):
         pos, err = _newton_projection_step(params, pos)
         if float(err) < tol:

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from octoarm.batching import as_jax
+from octoarm.batching import as_jax, traced
 from octoarm.model.layout import dorsal_slice, n_muscles, transverse_slice, ventral_slice
 from octoarm.model.params import ArmParams
 
@@ -90,11 +90,6 @@ class SigmoidProfile(ActivationSchedule):
 
     def __call__(self, t):
         return self.base + self.amplitude * jax.nn.sigmoid((t - self.delay_s) / self.tau_s)
-
-
-def _on_host(schedule) -> bool:
-    """Whether no leaf of ``schedule`` is being traced (it is then built with NumPy)."""
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(schedule))
 
 
 def _unit_interval(name: str, value: float) -> float:
@@ -192,7 +187,7 @@ class ConstantActivation(ActivationSchedule):
 
     def kernel_form(self) -> SigmoidProfile:
         """The constant as a :class:`SigmoidProfile` of amplitude 0 (exactly the values)."""
-        if _on_host(self):  # NumPy: no compilation per operation and arm size
+        if not traced(self):  # NumPy: no compilation per operation and arm size
             values = np.asarray(self.values)
             zero = as_jax(np.zeros_like(values))
             return SigmoidProfile(as_jax(values), zero, zero, as_jax(np.ones_like(values)))

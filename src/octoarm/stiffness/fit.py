@@ -62,7 +62,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from octoarm.runtime import kernel
-from octoarm.batching import apply_in_chunks, as_jax
+from octoarm.batching import apply_in_chunks, to_jax
 from octoarm.stiffness.ellipse import ELEMENT_CHUNK, antisymmetric_norm, symmetric_eig_2x2
 
 MIN_DIRECTIONS = 3  # n - 2 > 0 degrees of freedom are needed for the residual variance
@@ -116,7 +116,7 @@ def fit_stiffness(
     Section III, and the error definitions of this module's docstring.
     Requires ``n_dir >= 3`` and displacements spanning the plane.
     """
-    dx, dF_static = (a if isinstance(a, jax.Array) else as_jax(a) for a in (dx, dF_static))
+    dx, dF_static = to_jax(dx), to_jax(dF_static)
     if dx.shape != dF_static.shape:
         raise ValueError(f"dx has shape {dx.shape} but dF_static has shape {dF_static.shape}")
     if dx.ndim < 2 or dx.shape[-1] != 2:

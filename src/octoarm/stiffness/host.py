@@ -72,7 +72,7 @@ from octoarm.stiffness.probe import (
     ProbeUnstable,
     StiffnessField,
     check_sites,
-    probe_directions,
+    probe_forces,
     stiffness_field,
 )
 
@@ -217,7 +217,7 @@ def probe_host(
         raise ValueError("no probe times: states is empty")
     sites_np = check_sites(model, sites)
     site_tuple = tuple(int(s) for s in sites_np)
-    forces = np.asarray(settings.force_n * probe_directions(settings.n_directions))
+    forces = np.asarray(probe_forces(settings.force_n, settings.n_directions))
     duration = float(settings.interval_s)
     ex = SerialExecutor() if executor is None else executor
     unpushed = [ex.submit(unpushed_task, model, st, act, site_tuple, duration)

@@ -85,10 +85,19 @@ class ProbeUnstable(FloatingPointError):
         self.site = site
 
 
+def _unit_directions(n_directions: int) -> np.ndarray:
+    angles = 2.0 * np.pi * np.arange(n_directions, dtype=np.float64) / n_directions
+    return np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+
+
 def probe_directions(n_directions: int = DEFAULT_DIRECTIONS) -> Float[Array, "D 2"]:
     """Unit force directions at angles k 2 pi / n (k pi / 8 for n = 16)."""
-    angles = 2.0 * np.pi * np.arange(n_directions, dtype=np.float64) / n_directions
-    return as_jax(np.stack([np.cos(angles), np.sin(angles)], axis=-1))  # host: no compilation
+    return as_jax(_unit_directions(n_directions))  # on the host: no compilation
+
+
+def probe_forces(force_n: float, n_directions: int = DEFAULT_DIRECTIONS) -> Float[Array, "D 2"]:
+    """The probe forces (N): ``force_n`` along each of :func:`probe_directions`."""
+    return as_jax(force_n * _unit_directions(n_directions))  # on the host: no compilation
 
 
 class ProbeResult(eqx.Module):
@@ -300,7 +309,7 @@ def probe_runs(
     sites_np = check_sites(model, sites)
     n_t = check_probe_inputs(states, activations)
     sites_j = as_jax(sites_np)
-    forces = as_jax(settings.force_n * np.asarray(probe_directions(settings.n_directions)))
+    forces = probe_forces(settings.force_n, settings.n_directions)
     dur = as_jax(np.float64(settings.interval_s))
     per_time = sites_np.size * settings.n_directions
     t_chunk = max(1, settings.chunk_size // per_time)
@@ -442,7 +451,7 @@ def measure_stiffness_batch(
     states_b = jax.tree_util.tree_map(np.asarray, stack(states, "model's states"))
     acts_b = jax.tree_util.tree_map(np.asarray, stack(activations, "model's activations"))
     sites_j = jnp.asarray(sites_np)
-    forces = settings.force_n * probe_directions(settings.n_directions)
+    forces = probe_forces(settings.force_n, settings.n_directions)
     dur = as_jax(np.float64(settings.interval_s))
     per_pair = sites_np.size * settings.n_directions
     n_pairs = n * n_t

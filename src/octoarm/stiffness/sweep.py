@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from octoarm.batching import as_jax
+from octoarm.batching import as_jax, traced
 from octoarm.progress import ProgressBar
 from octoarm.stiffness.ellipse import ellipse_metrics
 from octoarm.stiffness.interface import ProbeableModel
@@ -108,7 +108,7 @@ def _positive_sorted(values, name: str) -> np.ndarray:
 
 
 def _strong_batch(a):
-    if isinstance(a, jax.core.Tracer):
+    if traced(a):
         a = jnp.asarray(a)
         return jnp.asarray(a, dtype=a.dtype)[None]
     return as_jax(np.asarray(a)[None])  # on the host: no compilation
