@@ -68,7 +68,6 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_limits.py
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_reproduce.py
-	$(PY) benchmarks/bench_methods.py
 
 clean:
 	rm -rf $(VENV) $(NEWEST_VENV) out docs/_build docs/tutorials/_pages

@@ -187,7 +187,6 @@ def test_defaults_resolve_to_model_values():
             "atol_position_m": 1e-9,
             "atol_velocity_m_s": 1e-7,
             "max_step_s": 0.01,  # the integrator's step ceiling (StepControl.h_max)
-            "method": "rodas4",  # the adaptive integrator (StepControl.method)
         },
         "probe": {  # STIFFNESS.md 2, the paper's F_ext and 16 directions
             "force_n": 0.01,

@@ -50,8 +50,7 @@ Keys (units in the names; MODEL.md sections in parentheses)::
       constant:    values (required): one number for every muscle, or 3N+1 numbers
       tabulated:   times_s (required, increasing), values (one row of 3N+1 per time)
     [simulation]   duration_s, output_dt_s (a whole number of them), rtol,
-                   atol_position_m, atol_velocity_m_s, max_step_s, method =
-                   "rodas4" | "rodas5p" (8)
+                   atol_position_m, atol_velocity_m_s, max_step_s (8)
     [probe]        force_n, interval_s, n_directions, steps (fixed Rodas4 steps per
                    probe), force_split = "each" | "half", static_pressure_load =
                    "configuration_only" (default: converges as the interval
@@ -157,7 +156,7 @@ _POSTURE = {"straight_length_m": 0.024, "radius_m": 0.02, "bend_angle_deg": 135.
             "rotation_deg": 0.0}
 _STEP = {"rtol": 1e-06, "atol": 1e-09, "h_initial": 1e-05, "h_min": 1e-12, "h_max": 0.01,
          "safety": 0.9, "fac_min": 0.2, "fac_max": 5.0, "pcoeff": 0.0, "icoeff": 1.0,
-         "max_steps": 200000, "method": "rodas4"}
+         "max_steps": 200000}
 POSITION_ATOL_M = 1e-9  # MODEL.md 8, as octoarm.sim.simulate.POSITION_ATOL_M
 VELOCITY_ATOL_M_S = 1e-7  # MODEL.md 8, as octoarm.sim.simulate.VELOCITY_ATOL_M_S
 
@@ -487,8 +486,6 @@ class SimulationSettings(_Table):
     atol_position_m: Positive = POSITION_ATOL_M
     atol_velocity_m_s: Positive = VELOCITY_ATOL_M_S
     max_step_s: Positive = float(_STEP["h_max"])
-    # the adaptive integrator's Rosenbrock method (octoarm.sim.integrators.METHODS)
-    method: Literal["rodas4", "rodas5p"] = _STEP["method"]
 
     @model_validator(mode="after")
     def _whole_number_of_steps(self):
@@ -1173,13 +1170,13 @@ def output_times(sim: SimulationSettings) -> np.ndarray:
 
 def build_control(cfg: Config, params: ArmParams) -> StepControl:
     """Step control of ``[simulation]``: rtol, atol per state (positions m, velocities m/s),
-    the step ceiling ``max_step_s`` and the method."""
+    and the step ceiling ``max_step_s``."""
     from octoarm.sim.integrators import StepControl
 
     sim = cfg.simulation
     n = params.rest_positions.size
     atol = np.concatenate([np.full(n, sim.atol_position_m), np.full(n, sim.atol_velocity_m_s)])
-    return StepControl(rtol=sim.rtol, atol=atol, h_max=sim.max_step_s, method=sim.method)
+    return StepControl(rtol=sim.rtol, atol=atol, h_max=sim.max_step_s)
 
 
 def build_probe(cfg: Config) -> ProbeSettings:

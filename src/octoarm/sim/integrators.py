@@ -28,7 +28,6 @@ smooth in the applied force). Both are pure, ``jit``- and ``vmap``-able.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 from collections.abc import Callable, Iterator
 
 import equinox as eqx
@@ -97,82 +96,6 @@ def _tableau() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 _A_MAT, _C_MAT, _C_T, _D_VEC = _tableau()
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Tableau:
-    """A stiffly accurate Rosenbrock method in the uniform stage form of :func:`rodas4_stages`.
-
-    ``a``, ``c`` (s, s): u_i = y + a[i] @ k and the stage right-hand side's c[i] @ k / h;
-    ``c_t`` (s,): the stage times t + c_t[i] h; ``d`` (s,): the df/dt weights h d[i];
-    ``gamma``: the diagonal of the stage matrix I/(h gamma) - J. The solution is
-    y_new = u_s + k_s and the error estimate k_s (u_s is the embedded solution).
-    ``order``: the error estimate's order plus one, the controller's exponent 1/order.
-    """
-
-    name: str
-    a: np.ndarray
-    c: np.ndarray
-    c_t: np.ndarray
-    d: np.ndarray
-    gamma: float
-    order: int
-
-    @property
-    def stages(self) -> int:
-        return self.a.shape[0]
-
-
-#: Rodas4 (Hairer & Wanner 1996): 6 stages, order 4, embedded order 3.
-RODAS4 = Tableau("rodas4", _A_MAT, _C_MAT, _C_T, _D_VEC, GAMMA, ORDER)
-
-
-def _rodas5p() -> Tableau:
-    """Rodas5P (Steinebach, "Construction of Rosenbrock-Wanner method Rodas5P and numerical
-    benchmarks within the Julia Differential Equations package", BIT Numer. Math. 63:27, 2023):
-    8 stages, order 5, embedded order 4, L-stable and stiffly accurate; the coefficients of the
-    paper in Hairer & Wanner's transformed form (the form of :data:`RODAS4`)."""
-    a_rows = [
-        [3.0],
-        [2.849394379747939, 0.45842242204463923],
-        [-6.954028509809101, 2.489845061869568, -10.358996098473584],
-        [2.8029986275628964, 0.5072464736228206, -0.3988312541770524, -0.04721187230404641],
-    ]
-    last = [-7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256,
-            0.030198172008377946]
-    a_rows += [last, last + [1.0], last + [1.0, 1.0]]  # u_7 = u_6 + k_6, u_8 = u_7 + k_7
-    c_rows = [
-        [-14.155112264123755],
-        [-17.97296035885952, -2.859693295451294],
-        [147.12150275711716, -1.41221402718213, 71.68940251302358],
-        [165.43517024871676, -0.4592823456491126, 42.90938336958603, -5.961986721573306],
-        [24.854864614690072, -3.0009227002832186, 47.4931110020768, 5.5814197821558125,
-         -0.6610691825249471],
-        [30.91273214028599, -3.1208243349937974, 77.79954646070892, 34.28646028294783,
-         -19.097331116725623, -28.087943162872662],
-        [37.80277123390563, -3.2571969029072276, 112.26918849496327, 66.9347231244047,
-         -40.06618937091002, -54.66780262877968, -9.48861652309627],
-    ]
-    a = np.zeros((8, 8))
-    c = np.zeros((8, 8))
-    for i, (ra, rc) in enumerate(zip(a_rows, c_rows)):
-        a[i + 1, : i + 1] = ra
-        c[i + 1, : i + 1] = rc
-    c_t = np.array([0.0, 0.6358126895828704, 0.4095798393397535, 0.9769306725060716,
-                    0.4288403609558664, 1.0, 1.0, 1.0])
-    gamma = 0.21193756319429014
-    d = np.array([gamma, -0.42387512638858027, -0.3384627126235924, 1.8046452872882734,
-                  2.325825639765069, 0.0, 0.0, 0.0])
-    return Tableau("rodas5p", a, c, c_t, d, gamma, 5)
-
-
-#: Rodas5P: 8 stages, order 5. At the default reach's rtol 1e-6 it takes the same time as
-#: Rodas4 (9,825 + 5,444 step attempts against 13,932 + 5,202, each 8/6 the stages); at rtol
-#: 1e-8 it took 4.5 s against 9.1 s (issue 19).
-RODAS5P = _rodas5p()
-
-#: The methods :class:`StepControl` offers, by name.
-METHODS = {t.name: t for t in (RODAS4, RODAS5P)}
 
 
 class RosenbrockMatrix(eqx.Module):
@@ -393,34 +316,26 @@ class EachRosenbrockMatrix(RosenbrockMatrix):
 
 
 def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h, *,
-                                    lu_factor=jsl.lu_factor,
-                                    gamma: float = GAMMA) -> RosenbrockMatrix:
+                                    lu_factor=jsl.lu_factor) -> RosenbrockMatrix:
     """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s).
 
     ``lu_factor``: the factorisation, ``jax.scipy.linalg.lu_factor`` or
-    :func:`lu_factor_each` (for programs that may run concurrently). ``gamma``: the
-    method's (:attr:`Tableau.gamma`; Rodas4's by default).
+    :func:`lu_factor_each` (for programs that may run concurrently).
     """
     n = jac.shape[0]
     a_q, a_v = jac[:, :n], jac[:, n:]
-    alpha = 1.0 / (h * gamma)
+    alpha = 1.0 / (h * GAMMA)
     lu = lu_factor(alpha * jnp.eye(n, dtype=jac.dtype) - a_v - a_q / alpha)
     return RosenbrockMatrix(lu, a_q, alpha)
 
 
-def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt,
-                  tableau: Tableau = RODAS4):
-    """The stages of one step with a given factorised matrix; returns (y_new, error estimate).
-
-    Rodas4's six stages by default; ``tableau`` another stiffly accurate method (its
-    ``gamma`` must be the one ``matrix`` was factorised with). y_new = u_s + k_s, error k_s.
-    """
+def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt):
+    """The six Rodas4 stages with a given factorised matrix; returns (y_new, k_6)."""
     n = y.shape[0] // 2
-    s = tableau.stages
-    a_mat = jnp.asarray(tableau.a, dtype=y.dtype)
-    c_mat = jnp.asarray(tableau.c, dtype=y.dtype)
-    c_t = jnp.asarray(tableau.c_t, dtype=y.dtype)
-    d_vec = jnp.asarray(tableau.d, dtype=y.dtype)
+    a_mat = jnp.asarray(_A_MAT, dtype=y.dtype)
+    c_mat = jnp.asarray(_C_MAT, dtype=y.dtype)
+    c_t = jnp.asarray(_C_T, dtype=y.dtype)
+    d_vec = jnp.asarray(_D_VEC, dtype=y.dtype)
 
     def stage(i, ks):
         u = y + a_mat[i] @ ks
@@ -430,9 +345,9 @@ def rodas4_stages(acc: AccelerationFn, t, y, h, matrix: RosenbrockMatrix, dfdt,
 
     # the stages start as zeros batched like y (exactly +0 for a finite y): under vmap a loop
     # whose carry starts batched is batched in one pass, not two (20 % of the probe's tracing)
-    ks0 = jnp.zeros((s,) + y.shape, dtype=y.dtype) + 0.0 * y
-    ks = jax.lax.fori_loop(0, s, stage, ks0)
-    return y + a_mat[s - 1] @ ks + ks[s - 1], ks[s - 1]
+    ks0 = jnp.zeros((6,) + y.shape, dtype=y.dtype) + 0.0 * y
+    ks = jax.lax.fori_loop(0, 6, stage, ks0)
+    return y + a_mat[5] @ ks + ks[5], ks[5]
 
 
 def rodas4_step(
@@ -484,15 +399,14 @@ def rodas4_derivatives(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"],
 
 
 def rodas4_step_from(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, jac,
-                     dfdt, per_matrix: bool = False, tableau: Tableau = RODAS4):
-    """:func:`rodas4_step` with the derivatives of :func:`rodas4_derivatives` given; ``tableau``
-    the method (Rodas4 by default, see :data:`METHODS`)."""
+                     dfdt, per_matrix: bool = False):
+    """:func:`rodas4_step` with the derivatives of :func:`rodas4_derivatives` given."""
     if per_matrix:
-        m = rosenbrock_matrix_from_jacobian(jac, h, lu_factor=lu_factor_each, gamma=tableau.gamma)
+        m = rosenbrock_matrix_from_jacobian(jac, h, lu_factor=lu_factor_each)
         matrix = EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
     else:
-        matrix = rosenbrock_matrix_from_jacobian(jac, h, gamma=tableau.gamma)
-    return rodas4_stages(acc, t, y, h, matrix, dfdt, tableau)
+        matrix = rosenbrock_matrix_from_jacobian(jac, h)
+    return rodas4_stages(acc, t, y, h, matrix, dfdt)
 
 
 #: Default controller coefficients of :class:`StepControl`: the integral controller. The PI
@@ -519,12 +433,9 @@ class StepControl(eqx.Module):
 
         h_new = h clip(safety e_n^(-(pcoeff + icoeff)/4) e_(n-1)^(pcoeff/4), fac_min, fac_max)
 
-    and after a rejected step h_new = h clip(safety e_n^(-1/4), fac_min, 1)
-    (the exponents' 4 is the method's :attr:`Tableau.order`, 5 for Rodas5P).
+    and after a rejected step h_new = h clip(safety e_n^(-1/4), fac_min, 1).
     ``pcoeff = 0, icoeff = 1`` (the default, see :data:`DEFAULT_PCOEFF`) is the
-    classical integral controller. ``method``: the adaptive integration's Rosenbrock method,
-    ``"rodas4"`` (the default) or ``"rodas5p"`` (:data:`METHODS`); fixed-step probes always
-    take Rodas4.
+    classical integral controller.
     """
 
     # float64 array leaves (not Python floats, which jit would treat as constants): another
@@ -540,17 +451,6 @@ class StepControl(eqx.Module):
     pcoeff: Array = eqx.field(converter=_f64, default=DEFAULT_PCOEFF)
     icoeff: Array = eqx.field(converter=_f64, default=DEFAULT_ICOEFF)
     max_steps: int = eqx.field(static=True, default=200_000)
-    method: str = eqx.field(static=True, default="rodas4")
-
-    def __check_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"StepControl.method = {self.method!r}: use one of "
-                             f"{', '.join(map(repr, METHODS))}")
-
-    @property
-    def tableau(self) -> Tableau:
-        """The Rosenbrock method of :attr:`method` (:data:`METHODS`)."""
-        return METHODS[self.method]
 
 
 class IntegrationStats(eqx.Module):
@@ -600,9 +500,6 @@ def integrate_adaptive(
     Jacobian per lane that costs more than it saves (5 % at N = 20 and 340 copies).
     """
 
-    tableau = ctrl.tableau
-    order = tableau.order
-
     def to_target(carry, t1):
         def cond(c):
             t, status = c[0], c[5]
@@ -617,13 +514,13 @@ def integrate_adaptive(
                                          lambda: rodas4_derivatives(acc, t, y, jac_fn=jac_fn))
             else:
                 jac, dfdt = rodas4_derivatives(acc, t, y, jac_fn=jac_fn)
-            y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt, per_matrix, tableau)
+            y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt, per_matrix)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)
             e_now = jnp.maximum(enorm, ERROR_FLOOR)
-            pi = e_now ** (-(ctrl.pcoeff + ctrl.icoeff) / order) * e_prev ** (ctrl.pcoeff / order)
-            fac = jnp.where(accept, pi, e_now ** (-1.0 / order))
+            pi = e_now ** (-(ctrl.pcoeff + ctrl.icoeff) / ORDER) * e_prev ** (ctrl.pcoeff / ORDER)
+            fac = jnp.where(accept, pi, e_now ** (-1.0 / ORDER))
             fac = jnp.where(finite, jnp.clip(ctrl.safety * fac, ctrl.fac_min, ctrl.fac_max),
                             ctrl.fac_min)
             # no step growth on or right after a rejection (Hairer & Wanner IV.8): fewer repeated
