@@ -286,14 +286,43 @@ def _lu_factor_each_vmap(axis_size, in_batched, a):
 
 @jax.custom_batching.custom_vmap
 def lu_solve_each(lu, b: Float[Array, " n"]) -> Float[Array, " n"]:
-    """``jax.scipy.linalg.lu_solve`` of one system per LAPACK call, also under ``vmap``.
+    """``jax.scipy.linalg.lu_solve`` of one system, also under ``vmap`` without batched LAPACK.
 
-    The triangular solves are a batched LAPACK kernel (``trsm``) like the LU,
-    so a program split over CPU devices solves its systems one per call (a
-    sequential ``lax.map`` under ``vmap``, the same numbers), as
-    :func:`lu_factor_each` factorises them.
+    The triangular solves of one system are LAPACK's (``trsm``). Under ``vmap`` they are
+    :func:`substitution_solve` instead, in plain XLA operations batched across the systems:
+    LAPACK's batched kernels can deadlock a program split over CPU devices (see
+    :func:`lu_factor_each`), and one LAPACK call per system in a sequential ``lax.map`` cost
+    17-24 us per system for 170 systems at N = 20 against 7-9 us for the substitution
+    (``benchmarks/profile_batch.py``). The same solution to rounding.
     """
     return jsl.lu_solve(lu, b)
+
+
+def substitution_solve(factors: Float[Array, "n n"], pivots, b: Float[Array, " n"]) -> Array:
+    """Solve A x = b from LAPACK's LU factors of A (``jax.scipy.linalg.lu_factor``: P A = L U)
+    by forward and back substitution, one row per ``fori_loop`` iteration.
+
+    Row i takes the product of its factor row (masked to the solved part) with the solution so
+    far, all elementwise: under ``vmap`` each step is one vector operation across the systems
+    (a batched dot product per row ran slower on XLA CPU).
+    """
+    n = factors.shape[0]
+    perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
+    bp = b[perm]
+    cols = jnp.arange(n).reshape((n,) + (1,) * (b.ndim - 1))  # b is (n,) or (n, C)
+
+    def forward(i, y):  # L y = P b, unit lower L; y_j = 0 for j >= i so far
+        row = jax.lax.dynamic_index_in_dim(factors, i, 0, keepdims=False).reshape(cols.shape)
+        return y.at[i].set(bp[i] - jnp.sum(jnp.where(cols < i, row, 0.0) * y, axis=0))
+
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(bp))
+
+    def back(k, x):  # U x = y; x_j = 0 for j <= i so far
+        i = n - 1 - k
+        row = jax.lax.dynamic_index_in_dim(factors, i, 0, keepdims=False).reshape(cols.shape)
+        return x.at[i].set((y[i] - jnp.sum(jnp.where(cols > i, row, 0.0) * x, axis=0)) / row[i])
+
+    return jax.lax.fori_loop(0, n, back, jnp.zeros_like(y))
 
 
 @lu_solve_each.def_vmap
@@ -302,14 +331,13 @@ def _lu_solve_each_vmap(axis_size, in_batched, lu, b):
     if not (lu_batched or piv_batched or b_batched):
         return jsl.lu_solve(lu, b), False
     factors, pivots = lu
-    factors = factors if lu_batched else jnp.broadcast_to(factors, (axis_size,) + factors.shape)
-    pivots = pivots if piv_batched else jnp.broadcast_to(pivots, (axis_size,) + pivots.shape)
-    b = b if b_batched else jnp.broadcast_to(b, (axis_size,) + b.shape)
-    return jax.lax.map(lambda a: lu_solve_each((a[0], a[1]), a[2]), (factors, pivots, b)), True
+    axes = (0 if lu_batched else None, 0 if piv_batched else None, 0 if b_batched else None)
+    return jax.vmap(substitution_solve, in_axes=axes, axis_size=axis_size)(factors, pivots, b), True
 
 
 class EachRosenbrockMatrix(RosenbrockMatrix):
-    """A :class:`RosenbrockMatrix` solved one system per LAPACK call (:func:`lu_solve_each`)."""
+    """A :class:`RosenbrockMatrix` factorised one matrix per LAPACK call and solved without
+    batched LAPACK kernels under ``vmap`` (:func:`lu_factor_each`, :func:`lu_solve_each`)."""
 
     def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
         return lu_solve_each(self.lu, b)
@@ -368,9 +396,9 @@ def rodas4_step(
     k_q = (r_q + k_v)/alpha with alpha = 1/(h gamma): one n x n LU per step.
     The six stages run in a ``fori_loop`` so the vector field is traced once
     (short compile times). ``autonomous=True`` skips the df/dt term (e.g. an
-    activation held constant during a probe). ``per_matrix=True`` factorises and solves one
-    matrix per LAPACK call under ``vmap`` (:func:`lu_factor_each`, :func:`lu_solve_each`; the
-    same numbers), for programs split over CPU devices.
+    activation held constant during a probe). ``per_matrix=True`` factorises one matrix per
+    LAPACK call and solves by substitution under ``vmap`` (:func:`lu_factor_each`,
+    :func:`lu_solve_each`; the same numbers to rounding), for programs split over CPU devices.
     """
     jac, dfdt = rodas4_derivatives(acc, t, y, autonomous, jac_fn)
     return rodas4_step_from(acc, t, y, h, jac, dfdt, per_matrix)
