@@ -66,12 +66,17 @@ def test_a_failing_run_leaves_the_others_and_reports_as_alone(runs):
     mixed = [controls[0], bad, controls[2]]
     with pytest.raises(SimulationUnstable) as alone:
         simulate(*built[1], control=bad, progress=False)
-    batch = simulate_batch([b[0] for b in built], [b[1] for b in built], [b[2] for b in built],
-                           built[0][3], controls=mixed, progress=False, return_failures=True)
-    assert isinstance(batch[1], SimulationUnstable) and str(batch[1]) == str(alone.value)
     good = simulate(*built[2], control=controls[2], progress=False)
-    np.testing.assert_allclose(np.asarray(batch[2].positions), np.asarray(good.positions),
-                               rtol=0, atol=1e-12 * float(np.max(np.abs(good.positions))))
+    # one chunk of outputs, and chunks of 2: the failed run then sits idle through two more
+    for chunk in (25, 2):
+        batch = simulate_batch([b[0] for b in built], [b[1] for b in built],
+                               [b[2] for b in built], built[0][3], controls=mixed,
+                               progress=False, return_failures=True, chunk=chunk)
+        assert isinstance(batch[1], SimulationUnstable) and str(batch[1]) == str(alone.value)
+        np.testing.assert_allclose(np.asarray(batch[2].positions), np.asarray(good.positions),
+                                   rtol=0, atol=1e-12 * float(np.max(np.abs(good.positions))))
+        assert (batch[2].n_accepted_steps, batch[2].n_rejected_steps) == (
+            good.n_accepted_steps, good.n_rejected_steps)
     with pytest.raises(SimulationUnstable):
         simulate_batch([b[0] for b in built], [b[1] for b in built], [b[2] for b in built],
                        built[0][3], controls=mixed, progress=False)

@@ -11,7 +11,7 @@ the initial nodes displaced by ``level * arm.length_m`` times a standard
 normal, reproducible from the seed; with ``parameters`` also the arm's and
 muscles' physical constants, ``perturbation.parameters_relative``), so the
 members differ only in numbers.
-Their reaches run as one ``vmap``-ed batch
+Their reaches run as one batch
 (:func:`~octoarm.experiments.reaching.reaching_datasets`, the sweep
 engine's batched path); every other study runs per member, reading its
 member's reach. Each member is an ordinary study result in

@@ -17,7 +17,6 @@ non-finite is ever returned.
 
 from __future__ import annotations
 
-import functools
 import time as _time
 from collections.abc import Sequence
 
@@ -99,18 +98,33 @@ def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control
 advance = kernel(_advance)
 
 
+def _advance_each(params: ArmParams, schedule, external, t0, y0, targets, h0,
+                  control: StepControl):
+    """:func:`advance` of B runs one after another (``lax.map``): each run is :func:`advance`'s
+    own adaptive loop, with its own steps, its Jacobian kept on a rejected step's retry, and no
+    wait for the other runs.
+
+    Not a ``vmap`` of the loop: on XLA CPU a lockstep batch buys nothing per run (the runs'
+    arrays are laid out runs-first and every part of a step costs per run what one run costs
+    alone, ``benchmarks/profile_batch.py``), while its selects and its 19 MB of batched
+    Jacobians (N = 20, 170 runs) cost more; 340 reaches for 10 ms ran 1.4-1.7x faster this way.
+    """
+    def one(run):
+        p, s, t, y, tg, h, c = run
+        return _advance(p, s, external, t, y, tg, h, c)
+
+    return jax.lax.map(one, (params, schedule, t0, y0, targets, h0, control))
+
+
 @kernel
 def advance_batch(params: ArmParams, schedule, external, t0, y0, targets, h0,
                   control: StepControl):
     """:func:`advance` of B runs at once: every argument but ``external`` has a leading axis B.
 
-    The runs step in lockstep inside one ``jax.vmap``-ed while loop, each
-    with its own adaptive step size; a finished or failed run is frozen (its
-    lane computes and discards) until the slowest one reaches its target.
+    The runs are integrated one after another in one compiled call (:func:`_advance_each`),
+    each with its own adaptive steps; the results equal :func:`advance`'s run by run.
     """
-    return jax.vmap(functools.partial(_advance, reuse_on_retry=False),  # lockstep lanes
-                    in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
-        params, schedule, external, t0, y0, targets, h0, control)
+    return _advance_each(params, schedule, external, t0, y0, targets, h0, control)
 
 
 @kernel
@@ -119,24 +133,19 @@ def advance_batch_split(params: ArmParams, schedule, external, t0, y0, targets, 
     """:func:`advance_batch` with the B runs split over the CPU devices, B a multiple of their
     number (:func:`octoarm.batching.time_sharding`).
 
-    Each device steps its share of the runs in its own ``vmap``-ed while loop (``shard_map``,
-    no exchange between the devices), one device per core. Its factorisations and solves go one
-    matrix per LAPACK call (``per_matrix``): jaxlib's batched LAPACK kernels deadlock when two
-    devices call them at once (:func:`octoarm.sim.integrators.lu_factor_each`). Same numbers as
-    :func:`advance_batch` to rounding (3e-15 m after 10 ms of 340 reaches).
+    Each device integrates its share of the runs one after another (``shard_map``, no exchange
+    between the devices), one device per core. Every factorisation and solve is of one matrix,
+    one LAPACK call each: jaxlib's batched LAPACK kernels deadlock when two devices call them
+    at once (:func:`octoarm.sim.integrators.lu_factor_each`). Same numbers as
+    :func:`advance_batch` to rounding.
     """
     from jax.sharding import PartitionSpec
 
     mesh = time_sharding().mesh
     runs = PartitionSpec(mesh.axis_names[0])
 
-    def local(params, schedule, external, t0, y0, targets, h0, control):
-        return jax.vmap(functools.partial(_advance, per_matrix=True, reuse_on_retry=False),
-                        in_axes=(0, 0, None, 0, 0, 0, 0, 0))(
-            params, schedule, external, t0, y0, targets, h0, control)
-
     # check_vma off: the loops' carries start replicated (zeros) and become per-device
-    return jax.shard_map(local, mesh=mesh,
+    return jax.shard_map(_advance_each, mesh=mesh,
                          in_specs=(runs, runs, PartitionSpec(), runs, runs, runs, runs, runs),
                          out_specs=runs, check_vma=False)(
         params, schedule, external, t0, y0, targets, h0, control)
@@ -343,7 +352,7 @@ def simulate_batch(
     progress: bool = True,
     return_failures: bool = False,
 ) -> list[Trajectory | SimulationUnstable]:
-    """:func:`simulate` of B runs that differ only in numbers, as one ``vmap``-ed batch.
+    """:func:`simulate` of B runs that differ only in numbers, as one batch.
 
     ``params``, ``states0``, ``schedules``: one per run (B of each). The runs
     must share the arm size and every non-numeric option (the same tree
@@ -355,16 +364,14 @@ def simulate_batch(
     :class:`StepControl` per run, one for all, or None (the default of each
     arm). ``external``: constant nodal forces (N+1, 2, 2) N shared by all.
 
-    Each run takes its own adaptive steps; the batch advances in lockstep
-    (one compiled call per chunk of output times for all B runs), so its
-    cost is about that of its slowest run, with the loop and dispatch
-    overheads shared. With several CPU devices (``octoarm.use_all_cpu_cores()``,
-    as the command line does) the runs are split over them, one share per
-    core (:func:`advance_batch_split`; 1.4x on 2 cores for 340 reaches).
-    Each run's trajectory equals :func:`simulate`'s to
-    rounding (the batched kernel rounds differently; see
-    ``tests/test_batch.py``). A run that fails is dropped from the rest of
-    the batch (its lane then repeats a healthy run); with
+    Each run takes its own adaptive steps, one run after another inside one
+    compiled call per chunk of output times for all B runs (:func:`advance_batch`),
+    so its cost is the sum of its runs' with the dispatch overheads shared.
+    With several CPU devices (``octoarm.use_all_cpu_cores()``, as the command
+    line does) the runs are split over them, one share per core
+    (:func:`advance_batch_split`). Each run's trajectory equals :func:`simulate`'s to
+    rounding (see ``tests/test_batch.py``). A run that fails takes no more
+    steps; with
     ``return_failures`` its :class:`SimulationUnstable` takes its place in
     the returned list, otherwise the first failure is raised after the batch.
     Returns one :class:`Trajectory` per run, in order; each one's
@@ -412,18 +419,16 @@ def simulate_batch(
     n_acc = np.zeros(n, dtype=np.int64)
     n_rej = np.zeros(n, dtype=np.int64)
     failures: dict[int, SimulationUnstable] = {}
-    lanes = np.arange(n)
     # split over the CPU devices when there are several and at least one run for each
     sharding = time_sharding()
     n_dev = sharding.num_devices if sharding is not None and n >= sharding.num_devices else 1
     step = advance_batch_split if n_dev > 1 else advance_batch
-
-    def select(lanes):
-        """The lanes padded to a multiple of the devices (repeats of the last), and their runs."""
-        sel = np.concatenate([lanes, np.full((-n) % n_dev, lanes[-1])])
-        return sel, [take(tree, sel) for tree in (p_b, s_b, c_b)]
-
-    sel, (run_p, run_s, run_c) = select(lanes)
+    # the runs padded to a multiple of the devices (repeats of the last); a padding lane, and a
+    # run that has failed, is given no time to integrate (its targets are its own time), so it
+    # takes no step
+    sel = np.concatenate([np.arange(n), np.full((-n) % n_dev, n - 1)])
+    idle = np.arange(sel.size) >= n
+    run_p, run_s, run_c = (take(tree, sel) for tree in (p_b, s_b, c_b))
     bar = _bar(float(times_all[0, -1] - times_all[0, 0]), progress)
     try:
         with one_lapack_thread():
@@ -431,10 +436,11 @@ def simulate_batch(
                 block = targets[:, c * chunk : (c + 1) * chunk]
                 m = block.shape[1]
                 padded = np.concatenate([block, np.repeat(block[:, -1:], chunk - m, axis=1)],
-                                        axis=1)
+                                        axis=1)[sel]
+                padded[idle] = t[sel][idle, None]
                 out, h_new, stats = step(
                     run_p, run_s, external, jnp.asarray(t[sel]), jnp.asarray(y[sel]),
-                    jnp.asarray(padded[sel]), jnp.asarray(h[sel]), run_c)
+                    jnp.asarray(padded), jnp.asarray(h[sel]), run_c)
                 stats = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], stats)
                 h_new = np.asarray(h_new)[:n]
                 status = np.asarray(stats.status)
@@ -448,15 +454,13 @@ def simulate_batch(
                 if not alive.any():
                     break
                 ys.append(out)
-                y = out[:, -1]
-                h = np.asarray(h_new).copy()
-                t = block[:, -1].copy()
+                y = np.where(alive[:, None], out[:, -1], y)
+                h = np.where(alive, h_new, h)
+                t = np.where(alive, block[:, -1], t)
                 n_acc += np.where(alive, np.asarray(stats.n_accepted), 0)
                 n_rej += np.where(alive, np.asarray(stats.n_rejected), 0)
                 bar.update(float(block[0, -1] - times_all[0, 0]) - bar.n)
-                if not alive.all():  # failed lanes repeat the first healthy run from now on
-                    lanes = np.where(alive, np.arange(n), np.flatnonzero(alive)[0])
-                    sel, (run_p, run_s, run_c) = select(lanes)
+                idle[:n] = ~alive  # a failed run takes no more steps
     finally:
         bar.close()
     wall = _time.perf_counter() - start

@@ -192,7 +192,7 @@ def _record(task: PointTask, outcome: PointOutcome) -> PointOutcome:
 
 # --------------------------------------------------------------------------- batches
 
-#: What a point may run for it to share a ``vmap``-ed batch with others (:func:`run_batch`).
+#: What a point may run for it to share a batch with others (:func:`run_batch`).
 BATCHABLE = (SIMULATE, "reaching")
 
 
@@ -304,7 +304,7 @@ def _simulate_datasets(cfgs: list, *, progress: bool) -> list:
 
 
 def run_batch(tasks: tuple[PointTask, ...]) -> list[PointOutcome]:
-    """Run (or reuse) points that differ only in numbers as one ``vmap``-ed batch.
+    """Run (or reuse) points that differ only in numbers as one batch.
 
     Each point is still written into its own folder, atomically, exactly
     as :func:`run_point` writes it (its result, then ``outcome.json``), so
@@ -461,7 +461,7 @@ def execute(sweep: Sweep, out: str | os.PathLike[str],
     """Run ``points`` (default: every point) of ``sweep`` on ``executor``; index -> outcome.
 
     ``batch_size``: None runs every point as its own task; an integer
-    groups the points that differ only in numbers into ``vmap``-ed batches
+    groups the points that differ only in numbers into batches
     of at most that many (:func:`batches`), one task each (:func:`run_batch`).
     A task whose future raises (a worker lost more often than the
     scheduler retries, ``KilledWorker``) has its points recorded as failed
@@ -537,7 +537,7 @@ def run_sweep(
     ``retry_failed``: rerun the points recorded as failed by this code (by
     default a failure is kept: the same configuration fails alike).
     ``zarr``: also write ``sweep.zarr``. ``batch_size``: run the points that
-    differ only in numbers as ``vmap``-ed batches of at most this many, one
+    differ only in numbers as batches of at most this many, one
     per task (None: every point its own task; see :func:`execute`). Returns a :class:`SweepResult`; the
     summary (``sweep_summary.json``) says how many points failed and why.
     """
