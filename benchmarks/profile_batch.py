@@ -1,16 +1,19 @@
-"""Where the time of a lockstep batched step goes: issue 19's batched run, part by part.
+"""What a lockstep ``vmap`` of the integrator buys per copy on XLA CPU, part by part.
 
 Run: ``.venv/bin/python benchmarks/profile_batch.py [--copies 170] [--reps 20]``.
 
-The batched benchmark (``bench_simulate.py``: 340 copies of the reach from rest, N = 20)
-splits its copies over the two CPU devices, so each device steps ``--copies`` = 170 of them in
-one ``vmap``-ed loop, solving one matrix per LAPACK call (``per_matrix``). Each part of that
-step (the vector field, the exact Jacobian, the LU of the reduced stage matrices, one stage
-solve, the six stages, one whole Rodas4 step) is compiled alone for the batch, as the package
-compiles its kernels (:func:`octoarm.runtime.kernel`), and run ``--reps`` times inside one
-``fori_loop`` on one device. Prints microseconds per copy for each part, beside the single-copy
-figure of the same part measured in the same run (so the batch's gain per part shows), and the
-load.
+Until e3120cd, ``simulate_batch`` stepped its runs in lockstep inside one ``vmap``-ed loop
+(the batched benchmark of ``bench_simulate.py``, 340 reaches at N = 20 split over two CPU
+devices: ``--copies`` = 170 per device); it now runs them one after another (``lax.map``).
+This is the measurement behind that. Each part of a Rodas4 step (the vector field, the exact
+Jacobian, the LU of the reduced stage matrix, one stage solve, the six stages, one whole
+step) is compiled alone, as the package compiles its kernels (:func:`octoarm.runtime.kernel`),
+for one copy and ``vmap``-ed over the copies, and run inside one ``fori_loop`` on one device.
+Each part is also ``lax.map``-ed over the copies (one copy after another in one compiled
+loop, as ``simulate_batch`` now runs them). Prints microseconds per copy for each, and the
+load. A gain below 1 means the batch costs more per copy than one copy alone. Under ``vmap``
+the stage solves here are one batched LAPACK call (one program on one device, which cannot
+deadlock).
 """
 
 from __future__ import annotations
@@ -80,16 +83,11 @@ def main(argv=None):
     hh = jnp.asarray(1e-4)
     dfdt = jnp.zeros_like(y)
 
-    def matrix_of(x):
-        m = ig.rosenbrock_matrix_from_jacobian(jac_fn(t, x[:n], x[n:]), hh,
-                                               lu_factor=ig.lu_factor_each)
-        return ig.EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
+    def matrix_of(x):  # one LAPACK call per matrix under vmap, as the split batch did
+        return ig.rosenbrock_matrix_from_jacobian(jac_fn(t, x[:n], x[n:]), hh,
+                                                  lu_factor=ig.lu_factor_each)
 
     jac0 = jac_fn(t, y[:n], y[n:])
-
-    def inverse_of(x):
-        return ig.InverseRosenbrockMatrix.of(matrix_of(x))
-
     parts = {
         "vector field f": lambda x: acc(t, x[:n], x[n:]),
         "exact Jacobian": lambda x: jac_fn(t, x[:n], x[n:]),
@@ -98,29 +96,21 @@ def main(argv=None):
         "one stage solve": lambda x: matrix_of(y).solve(x),
         "six stages (6 f + 6 solves)": lambda x: ig.rodas4_stages(acc, t, x, hh, matrix_of(y),
                                                                    dfdt)[0],
-        "LU and its explicit inverse (lu_inverse)": lambda x: ig.lu_inverse(
-            ig.rosenbrock_matrix_from_jacobian(jac0 + x[0], hh, lu_factor=ig.lu_factor_each).lu),
-        "one stage solve by the inverse": lambda x: inverse_of(y).solve(x),
-        "six stages by the inverse": lambda x: ig.rodas4_stages(acc, t, x, hh, inverse_of(y),
-                                                                 dfdt)[0],
-        "Jacobian and df/dt (rodas4_derivatives)": lambda x: ig.rodas4_derivatives(
-            acc, t, x, jac_fn=jac_fn)[0],
-        "step from given derivatives (LU + stages)": lambda x: ig.rodas4_step_from(
-            acc, t, x, hh, jac0, dfdt, per_matrix=True)[0],
-        "whole Rodas4 step": lambda x: ig.rodas4_step(acc, t, x, hh, jac_fn=jac_fn,
-                                                      per_matrix=True)[0],
+        "whole Rodas4 step": lambda x: ig.rodas4_step(acc, t, x, hh, jac_fn=jac_fn)[0],
     }
     batch = jnp.tile(y, (args.copies, 1)) * (1.0 + 1e-9 * jnp.arange(args.copies)[:, None])
     print(f"N = 20, {args.copies} copies on one device, jax {jax.__version__}, {load()}")
-    print(f"{'part':40s} {'one copy (us)':>14s} {'batched, per copy (us)':>24s} {'gain':>6s}")
+    print(f"{'part':40s} {'one copy (us)':>14s} {'vmap, per copy':>15s} {'gain':>6s} "
+          f"{'lax.map, per copy':>18s}")
     rows = []
     with one_lapack_thread():
         for name, fn in parts.items():
             one = timed_loop(fn, y, 10 * args.reps)
             many = timed_loop(jax.vmap(fn), batch, args.reps) / args.copies
-            rows.append((name, one, many))
-            print(f"{name:40s} {1e6 * one:14.1f} {1e6 * many:24.1f} {one / many:6.2f}  ({load()})",
-                  flush=True)
+            mapped = timed_loop(lambda xs, fn=fn: jax.lax.map(fn, xs), batch, args.reps) / args.copies
+            rows.append((name, one, many, mapped))
+            print(f"{name:40s} {1e6 * one:14.1f} {1e6 * many:15.1f} {one / many:6.2f} "
+                  f"{1e6 * mapped:18.1f}  ({load()})", flush=True)
 
 
 if __name__ == "__main__":

@@ -114,34 +114,3 @@ def test_a_rejected_step_retries_with_the_same_derivatives():
     exact = np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta * w / wd * np.sin(wd * t))
     np.testing.assert_allclose(np.asarray(ys)[:, 0], exact, rtol=0, atol=1e-6)
 
-
-def test_lu_solve_each_under_vmap_solves_each_system():
-    """Under vmap, lu_solve_each solves by substitution instead of LAPACK: every system is
-    solved (residual A x - b at round-off), pivoting included (matrices whose LU must swap
-    rows), with batched or shared factors and one or several right-hand sides each, and equals
-    LAPACK's lu_solve to rounding."""
-    import jax.scipy.linalg as jsl
-
-    from octoarm.sim.integrators import lu_factor_each, lu_solve_each
-
-    rng = np.random.default_rng(7)
-    n, copies = 12, 5
-    a = rng.standard_normal((copies, n, n))
-    a[:, 0, 0] = 1e-8  # the first pivot must come from another row
-    b = rng.standard_normal((copies, n))
-    lu = jax.vmap(lu_factor_each)(jnp.asarray(a))
-    assert np.any(np.asarray(lu[1]) != np.arange(n))  # premise: rows were swapped
-    x = np.asarray(jax.vmap(lu_solve_each)(lu, jnp.asarray(b)))
-    scale = np.abs(a).max() * np.abs(x).max()
-    np.testing.assert_allclose(np.einsum("bij,bj->bi", a, x), b, rtol=0, atol=1e-12 * scale)
-    ref = np.asarray(jax.vmap(jsl.lu_solve)(lu, jnp.asarray(b)))
-    np.testing.assert_allclose(x, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
-    # shared factors, batched right-hand sides; and (n, C) right-hand sides per system
-    lu0 = (lu[0][0], lu[1][0])
-    x_shared = np.asarray(jax.vmap(lambda r: lu_solve_each(lu0, r))(jnp.asarray(b)))
-    np.testing.assert_allclose(np.einsum("ij,bj->bi", a[0], x_shared), b, rtol=0,
-                               atol=1e-12 * np.abs(a[0]).max() * np.abs(x_shared).max())
-    cols = rng.standard_normal((copies, n, 3))
-    x_cols = np.asarray(jax.vmap(lu_solve_each)(lu, jnp.asarray(cols)))
-    np.testing.assert_allclose(np.einsum("bij,bjc->bic", a, x_cols), cols, rtol=0,
-                               atol=1e-12 * np.abs(a).max() * np.abs(x_cols).max())

@@ -284,65 +284,6 @@ def _lu_factor_each_vmap(axis_size, in_batched, a):
     return jax.lax.map(lu_factor_each, a), (True, True)
 
 
-@jax.custom_batching.custom_vmap
-def lu_solve_each(lu, b: Float[Array, " n"]) -> Float[Array, " n"]:
-    """``jax.scipy.linalg.lu_solve`` of one system, also under ``vmap`` without batched LAPACK.
-
-    The triangular solves of one system are LAPACK's (``trsm``). Under ``vmap`` they are
-    :func:`substitution_solve` instead, in plain XLA operations batched across the systems:
-    LAPACK's batched kernels can deadlock a program split over CPU devices (see
-    :func:`lu_factor_each`), and one LAPACK call per system in a sequential ``lax.map`` cost
-    17-24 us per system for 170 systems at N = 20 against 7-9 us for the substitution
-    (``benchmarks/profile_batch.py``). The same solution to rounding.
-    """
-    return jsl.lu_solve(lu, b)
-
-
-def substitution_solve(factors: Float[Array, "n n"], pivots, b: Float[Array, " n"]) -> Array:
-    """Solve A x = b from LAPACK's LU factors of A (``jax.scipy.linalg.lu_factor``: P A = L U)
-    by forward and back substitution, one row per ``fori_loop`` iteration.
-
-    Row i takes the product of its factor row (masked to the solved part) with the solution so
-    far, all elementwise: under ``vmap`` each step is one vector operation across the systems
-    (a batched dot product per row ran slower on XLA CPU).
-    """
-    n = factors.shape[0]
-    perm = jax.lax.linalg.lu_pivots_to_permutation(pivots, n)
-    bp = b[perm]
-    cols = jnp.arange(n).reshape((n,) + (1,) * (b.ndim - 1))  # b is (n,) or (n, C)
-
-    def forward(i, y):  # L y = P b, unit lower L; y_j = 0 for j >= i so far
-        row = jax.lax.dynamic_index_in_dim(factors, i, 0, keepdims=False).reshape(cols.shape)
-        return y.at[i].set(bp[i] - jnp.sum(jnp.where(cols < i, row, 0.0) * y, axis=0))
-
-    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(bp))
-
-    def back(k, x):  # U x = y; x_j = 0 for j <= i so far
-        i = n - 1 - k
-        row = jax.lax.dynamic_index_in_dim(factors, i, 0, keepdims=False).reshape(cols.shape)
-        return x.at[i].set((y[i] - jnp.sum(jnp.where(cols > i, row, 0.0) * x, axis=0)) / row[i])
-
-    return jax.lax.fori_loop(0, n, back, jnp.zeros_like(y))
-
-
-@lu_solve_each.def_vmap
-def _lu_solve_each_vmap(axis_size, in_batched, lu, b):
-    (lu_batched, piv_batched), b_batched = in_batched
-    if not (lu_batched or piv_batched or b_batched):
-        return jsl.lu_solve(lu, b), False
-    factors, pivots = lu
-    axes = (0 if lu_batched else None, 0 if piv_batched else None, 0 if b_batched else None)
-    return jax.vmap(substitution_solve, in_axes=axes, axis_size=axis_size)(factors, pivots, b), True
-
-
-class EachRosenbrockMatrix(RosenbrockMatrix):
-    """A :class:`RosenbrockMatrix` factorised one matrix per LAPACK call and solved without
-    batched LAPACK kernels under ``vmap`` (:func:`lu_factor_each`, :func:`lu_solve_each`)."""
-
-    def solve_reduced(self, b: Float[Array, " n"]) -> Float[Array, " n"]:
-        return lu_solve_each(self.lu, b)
-
-
 def rosenbrock_matrix_from_jacobian(jac: Float[Array, "n 2n"], h, *,
                                     lu_factor=jsl.lu_factor) -> RosenbrockMatrix:
     """:func:`rosenbrock_matrix` from a given d acc / d(q, v) (n, 2n) (1/s^2, 1/s), step h (s).
@@ -385,7 +326,6 @@ def rodas4_step(
     h: Array,
     autonomous: bool = False,
     jac_fn=None,
-    per_matrix: bool = False,
 ) -> tuple[Float[Array, " 2n"], Float[Array, " 2n"]]:
     """One Rodas4 step of size ``h`` (s) for y = (q, v), y' = (v, acc(t, q, v)).
 
@@ -396,12 +336,10 @@ def rodas4_step(
     k_q = (r_q + k_v)/alpha with alpha = 1/(h gamma): one n x n LU per step.
     The six stages run in a ``fori_loop`` so the vector field is traced once
     (short compile times). ``autonomous=True`` skips the df/dt term (e.g. an
-    activation held constant during a probe). ``per_matrix=True`` factorises one matrix per
-    LAPACK call and solves by substitution under ``vmap`` (:func:`lu_factor_each`,
-    :func:`lu_solve_each`; the same numbers to rounding), for programs split over CPU devices.
+    activation held constant during a probe).
     """
     jac, dfdt = rodas4_derivatives(acc, t, y, autonomous, jac_fn)
-    return rodas4_step_from(acc, t, y, h, jac, dfdt, per_matrix)
+    return rodas4_step_from(acc, t, y, h, jac, dfdt)
 
 
 def rodas4_derivatives(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"],
@@ -427,14 +365,9 @@ def rodas4_derivatives(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"],
 
 
 def rodas4_step_from(acc: AccelerationFn, t: Array, y: Float[Array, " 2n"], h: Array, jac,
-                     dfdt, per_matrix: bool = False):
+                     dfdt):
     """:func:`rodas4_step` with the derivatives of :func:`rodas4_derivatives` given."""
-    if per_matrix:
-        m = rosenbrock_matrix_from_jacobian(jac, h, lu_factor=lu_factor_each)
-        matrix = EachRosenbrockMatrix(m.lu, m.a_q, m.alpha)
-    else:
-        matrix = rosenbrock_matrix_from_jacobian(jac, h)
-    return rodas4_stages(acc, t, y, h, matrix, dfdt)
+    return rodas4_stages(acc, t, y, h, rosenbrock_matrix_from_jacobian(jac, h), dfdt)
 
 
 #: Default controller coefficients of :class:`StepControl`: the integral controller. The PI
@@ -514,18 +447,17 @@ def integrate_adaptive(
     h0: Array,
     ctrl: StepControl,
     jac_fn=None,
-    per_matrix: bool = False,
     reuse_on_retry: bool = True,
 ) -> tuple[Float[Array, "n_targets n"], Array, IntegrationStats]:
     """Integrate from (t0, y0) through the increasing ``t_targets`` (s), landing on each exactly.
 
     Returns the states at the targets, the step size to continue with, and
     :class:`IntegrationStats`. After a failure the state is frozen at the
-    last good step (never non-finite) and ``stats.status`` says why. ``per_matrix``: see
-    :func:`rodas4_step`. ``reuse_on_retry``: the retry of a rejected step reuses the Jacobian
+    last good step (never non-finite) and ``stats.status`` says why. ``reuse_on_retry``: the retry of a rejected step reuses the Jacobian
     and df/dt of its (t, y) (:func:`rodas4_derivatives`); ``False`` evaluates them at every
-    attempt, for runs ``vmap``-ed in lockstep, where the choice becomes a select of the whole
-    Jacobian per lane that costs more than it saves (5 % at N = 20 and 340 copies).
+    attempt, for runs ``vmap``-ed in lockstep (the bending study's), where the choice becomes a
+    select of the whole Jacobian per lane that cost more than it saved (5 % at N = 20 and 340
+    copies).
     """
 
     def to_target(carry, t1):
@@ -542,7 +474,7 @@ def integrate_adaptive(
                                          lambda: rodas4_derivatives(acc, t, y, jac_fn=jac_fn))
             else:
                 jac, dfdt = rodas4_derivatives(acc, t, y, jac_fn=jac_fn)
-            y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt, per_matrix)
+            y_new, err = rodas4_step_from(acc, t, y, h_try, jac, dfdt)
             enorm, ratio = _error_norm(err, y, y_new, ctrl)
             finite = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(enorm)
             accept = finite & (enorm <= 1.0)

@@ -87,10 +87,10 @@ def default_control(params: ArmParams, rtol: float = 1e-6, **kwargs) -> StepCont
 
 
 def _advance(params: ArmParams, schedule, external, t0, y0, targets, h0, control: StepControl,
-             per_matrix: bool = False, reuse_on_retry: bool = True):
+             reuse_on_retry: bool = True):
     acc = arm_acceleration_fn(params, schedule, external)
     jac = arm_jacobian_fn(params, schedule, external)
-    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac, per_matrix=per_matrix,
+    return integrate_adaptive(acc, t0, y0, targets, h0, control, jac,
                               reuse_on_retry=reuse_on_retry)
 
 
