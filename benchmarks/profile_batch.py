@@ -107,7 +107,8 @@ def main(argv=None):
         for name, fn in parts.items():
             one = timed_loop(fn, y, 10 * args.reps)
             many = timed_loop(jax.vmap(fn), batch, args.reps) / args.copies
-            mapped = timed_loop(lambda xs, fn=fn: jax.lax.map(fn, xs), batch, args.reps) / args.copies
+            mapped = timed_loop(lambda xs, fn=fn: jax.lax.map(fn, xs), batch,
+                                args.reps) / args.copies
             rows.append((name, one, many, mapped))
             print(f"{name:40s} {1e6 * one:14.1f} {1e6 * many:15.1f} {one / many:6.2f} "
                   f"{1e6 * mapped:18.1f}  ({load()})", flush=True)

@@ -453,11 +453,11 @@ def integrate_adaptive(
 
     Returns the states at the targets, the step size to continue with, and
     :class:`IntegrationStats`. After a failure the state is frozen at the
-    last good step (never non-finite) and ``stats.status`` says why. ``reuse_on_retry``: the retry of a rejected step reuses the Jacobian
-    and df/dt of its (t, y) (:func:`rodas4_derivatives`); ``False`` evaluates them at every
-    attempt, for runs ``vmap``-ed in lockstep (the bending study's), where the choice becomes a
-    select of the whole Jacobian per lane that cost more than it saved (5 % at N = 20 and 340
-    copies).
+    last good step (never non-finite) and ``stats.status`` says why. ``reuse_on_retry``: the
+    retry of a rejected step reuses the Jacobian and df/dt of its (t, y)
+    (:func:`rodas4_derivatives`); ``False`` evaluates them at every attempt, for runs
+    ``vmap``-ed in lockstep (the bending study's), where the choice becomes a select of the
+    whole Jacobian per lane that cost more than it saved (5 % at N = 20 and 340 copies).
     """
 
     def to_target(carry, t1):

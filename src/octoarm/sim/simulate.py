@@ -107,7 +107,8 @@ def _advance_each(params: ArmParams, schedule, external, t0, y0, targets, h0,
     Not a ``vmap`` of the loop: on XLA CPU a lockstep batch buys nothing per run (the runs'
     arrays are laid out runs-first and every part of a step costs per run what one run costs
     alone, ``benchmarks/profile_batch.py``), while its selects and its 19 MB of batched
-    Jacobians (N = 20, 170 runs) cost more; 340 reaches for 10 ms ran 1.4-1.7x faster this way.
+    Jacobians (N = 20, 170 runs) cost more. 340 reaches for 10 ms ran 1.5-2.5x faster this way
+    (median 1.77x, ``bench_simulate.py``'s batched measurement, in turns).
     """
     def one(run):
         p, s, t, y, tg, h, c = run
