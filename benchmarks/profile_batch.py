@@ -19,13 +19,9 @@ deadlock).
 from __future__ import annotations
 
 import argparse
-import functools
-import os
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import octoarm  # noqa: F401
 from _baseline import setup_octoarm
@@ -33,35 +29,11 @@ from _baseline import setup_octoarm
 setup_octoarm()
 from octoarm.model.params import tapered_arm
 from octoarm.model.posture import bent_state
-from octoarm.runtime import kernel
 from octoarm.sim import integrators as ig
 from octoarm.sim.integrators import one_lapack_thread
 from octoarm.sim.schedules import TravellingWave
 from octoarm.sim.simulate import advance, arm_acceleration_fn, arm_jacobian_fn, default_control
-
-
-def load() -> str:
-    return "load %.2f" % os.getloadavg()[0]
-
-
-def timed_loop(fn, x0, reps):
-    """Seconds per call of ``fn(x)`` inside one compiled fori_loop (input nudged per iteration)."""
-
-    @functools.partial(kernel, jit=jax.jit)
-    def many(x):
-        def body(i, acc):
-            out = fn(x + 1e-16 * i.astype(x.dtype) * jnp.ones_like(x))
-            return acc + jnp.sum(out) * 1e-30
-
-        return jax.lax.fori_loop(0, reps, body, jnp.zeros((), x.dtype))
-
-    jax.block_until_ready(many(x0))
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(many(x0))
-        best = min(best, time.perf_counter() - t0)
-    return best / reps
+from profile_step import load, timed_loop  # the same timing loop, compiled as the package does
 
 
 def main(argv=None):
